@@ -1,0 +1,119 @@
+"""Process environment: find an LLVM shared library for Dr.Jit and pick a Mitsuba variant.
+
+Mitsuba 3's fast CPU variant ``llvm_ad_rgb`` JIT-compiles through an LLVM *shared library*
+loaded at run time. It needs LLVM >= 17: Debian 12's default LLVM 14/15 crash inside kernels
+with "Cannot select: fminimum". Dr.Jit reads ``DRJIT_LIBLLVM_PATH`` once, when Mitsuba is first
+imported, so :func:`mitsuba` sets it before that import.
+
+Variant order (override with ``DIFFTRANS_VARIANT``): ``cuda_ad_rgb`` when an NVIDIA driver is
+present, then ``llvm_ad_rgb``, then ``scalar_rgb`` with a warning (correct but ~50x slower).
+JAX and Mitsuba coexist in one process in either import order; nothing here imports JAX.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+import warnings
+from functools import lru_cache
+from types import ModuleType
+
+__all__ = ["find_libllvm", "mitsuba", "variant", "LLVM_HELP"]
+
+MIN_LLVM = 17
+
+LLVM_HELP = (
+    "Mitsuba's llvm_ad_rgb variant needs an LLVM >= 17 shared library. "
+    "On Debian/Ubuntu install it with `apt-get install libllvm19` (make demo / make test do this "
+    "when run as root), or set DRJIT_LIBLLVM_PATH to an existing libLLVM-17+.so."
+)
+
+_SEARCH = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM-*.so*",
+    "/usr/lib/aarch64-linux-gnu/libLLVM-*.so*",
+    "/usr/lib/x86_64-linux-gnu/libLLVM.so.*",
+    "/usr/lib/aarch64-linux-gnu/libLLVM.so.*",
+    "/usr/lib/llvm-*/lib/libLLVM*.so*",
+    "/usr/lib64/libLLVM*.so*",
+    "/usr/local/lib/libLLVM*.so*",
+    "/opt/homebrew/opt/llvm/lib/libLLVM.dylib",
+    "/usr/local/opt/llvm/lib/libLLVM.dylib",
+)
+
+
+def _llvm_major(path: str) -> int | None:
+    """LLVM major version encoded in a library path, e.g. libLLVM-19.so -> 19."""
+    m = re.search(r"libLLVM[-.](?:so\.)?(\d+)", os.path.basename(path))
+    if m:
+        return int(m.group(1))
+    m = re.search(r"llvm-(\d+)", path)
+    return int(m.group(1)) if m else None
+
+
+def find_libllvm() -> str | None:
+    """Path of the newest LLVM >= 17 shared library on this machine, or None.
+
+    ``DRJIT_LIBLLVM_PATH`` wins when it names an existing file.
+    """
+    env = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if env and os.path.isfile(env):
+        return env
+    best: tuple[int, str] | None = None
+    for pattern in _SEARCH:
+        for path in glob.glob(pattern):
+            major = _llvm_major(path)
+            if major is None or major < MIN_LLVM or not os.path.isfile(path):
+                continue
+            if best is None or major > best[0]:
+                best = (major, path)
+    return best[1] if best else None
+
+
+def _has_nvidia() -> bool:
+    return os.path.exists("/proc/driver/nvidia/version") or bool(glob.glob("/dev/nvidia[0-9]*"))
+
+
+@lru_cache(maxsize=1)
+def mitsuba() -> ModuleType:
+    """Import Mitsuba 3 with a working variant set and return the module.
+
+    Raises:
+        RuntimeError: when ``DIFFTRANS_VARIANT`` names a variant that cannot be set.
+    """
+    lib = find_libllvm()
+    if lib and not os.environ.get("DRJIT_LIBLLVM_PATH"):
+        os.environ["DRJIT_LIBLLVM_PATH"] = lib
+    import mitsuba as mi  # noqa: PLC0415  (deliberately late: env var first)
+
+    wanted = os.environ.get("DIFFTRANS_VARIANT")
+    if wanted:
+        try:
+            mi.set_variant(wanted)
+        except Exception as exc:  # mitsuba raises ImportError/AttributeError by variant
+            raise RuntimeError(
+                f"DIFFTRANS_VARIANT={wanted!r} cannot be used: {exc}. "
+                f"Available variants: {mi.variants()}. {LLVM_HELP if 'llvm' in wanted else ''}"
+            ) from exc
+        return mi
+    candidates = (["cuda_ad_rgb"] if _has_nvidia() else []) + ["llvm_ad_rgb"]
+    for name in candidates:
+        if name == "llvm_ad_rgb" and lib is None:
+            continue
+        try:
+            mi.set_variant(name)
+            return mi
+        except Exception:  # a variant whose backend cannot initialise
+            continue
+    warnings.warn(
+        "difftrans: falling back to Mitsuba's scalar_rgb variant (slow). " + LLVM_HELP,
+        RuntimeWarning,
+        stacklevel=2,
+    )
+    mi.set_variant("scalar_rgb")
+    return mi
+
+
+def variant() -> str:
+    """The Mitsuba variant in use (imports Mitsuba on first call)."""
+    return mitsuba().variant()

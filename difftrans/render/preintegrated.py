@@ -1,0 +1,135 @@
+"""Pre-integrated skin shading (Penner & Borshukov, GPU Pro 2, 2011).
+
+The diffusion profile R is integrated once around rings of radius r = 1/κ into a 2D lookup table
+over (n·l, curvature κ):
+
+    D(θ, r) = ∫ max(cos(θ + x), 0) R(2r sin(x/2)) dx / ∫ R(2r sin(x/2)) dx,  x ∈ (−π, π],
+
+and shading reads L = (albedo/π) · E · D(n·l, κ) per channel. The table is either computed from a
+profile whose parameters are fitted (``lut = "profile"``: Burley d_rgb, or N Gaussians), in JAX so
+its gradient flows, or fitted directly as a small grid (``lut = "grid"``). Flat regions (κ → 0)
+reduce to Lambert; concave regions (κ < 0) clamp to κ = 0.
+
+The integral is taken in arc length u = r·x over |u| ≤ min(πr, 8 × the profile's width) with
+midpoint quadrature, which stays accurate from tiny to huge radii.
+
+Conventions: κ in mm⁻¹ (the ``curvature`` pass), widths in mm, table [K_nl, K_κ, 3].
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..fit.transforms import Positive, Simplex, Unit
+from .diffuse import _albedo_guess
+from .kernels import burley_profile, gaussians_profile
+from .model import SHADOW_BIAS, Prior, Term, screen_visibility
+from .ramps import lut2d_lookup
+
+__all__ = ["BurleyProfileLUT", "GaussiansProfileLUT", "GridLUT", "preintegrated_term",
+           "penner_lut", "LUT_KINDS"]
+
+LUT_KINDS = ("profile", "grid")
+
+
+class BurleyProfileLUT(NamedTuple):
+    albedo: jax.Array  # [3]
+    d: jax.Array  # [3] Burley shape parameter, mm
+
+
+class GaussiansProfileLUT(NamedTuple):
+    albedo: jax.Array  # [3]
+    variances: jax.Array  # [N] mm²
+    weights: jax.Array  # [N, 3], columns sum to 1
+
+
+class GridLUT(NamedTuple):
+    table: jax.Array  # [K_nl, K_κ, 3] D values (albedo folded in), ≥ 0
+
+
+def penner_lut(profile_fn, width, n_nl: int = 32, n_k: int = 16, kappa_max: float = 0.5,
+               quad: int = 96):
+    """The pre-integrated table [n_nl, n_k, 3] for a radial profile.
+
+    Args:
+        profile_fn: r [...] (mm) -> R(r) [..., 3].
+        width: scalar characteristic width of the profile, mm (sets the integration range).
+        n_nl: table texels over n·l ∈ [−1, 1]; n_k over κ ∈ [0, kappa_max] (mm⁻¹).
+        quad: quadrature points (even: the midpoint rule never evaluates u = 0).
+    """
+    nl = jnp.linspace(-1.0, 1.0, n_nl)
+    theta = jnp.arccos(nl)  # angle between normal and light
+    kappa = jnp.linspace(0.0, kappa_max, n_k)
+    r = 1.0 / jnp.maximum(kappa, 1e-4)  # ring radius, mm
+    umax = jnp.minimum(jnp.pi * r, 8.0 * width)  # [n_k]
+    s = (jnp.arange(quad) + 0.5) / quad * 2.0 - 1.0  # midpoints in (−1, 1)
+    u = s[None, :] * umax[:, None]  # [n_k, quad] arc length
+    x = u / r[:, None]
+    dist = jnp.abs(2.0 * r[:, None] * jnp.sin(x / 2.0))
+    w = profile_fn(dist)  # [n_k, quad, 3]
+    light = jnp.maximum(jnp.cos(theta[:, None, None] + x[None, :, :]), 0.0)  # [n_nl, n_k, quad]
+    num = jnp.einsum("akq,kqc->akc", light, w)
+    den = jnp.sum(w, axis=1)[None]  # [1, n_k, 3]
+    return num / jnp.maximum(den, 1e-30)
+
+
+def _guess(prior: Prior, lut: str, kernel: str, n_gauss: int, grid, kappa_max: float):
+    albedo = _albedo_guess(prior)
+    d = np.maximum(np.asarray(prior.burley_d, float), 0.01)
+    if lut == "grid":
+        table = penner_lut(lambda rr: burley_profile(jnp.asarray(d, jnp.float32), rr[..., None]),
+                           float(d.max()), grid[0], grid[1], kappa_max)
+        return GridLUT(jnp.maximum(table * albedo, 1e-4))
+    if kernel == "burley":
+        return BurleyProfileLUT(albedo, jnp.asarray(d, jnp.float32))
+    v = (np.geomspace(0.25, 2.0, n_gauss) * d.mean()) ** 2 if n_gauss > 1 else np.array([d.mean() ** 2])
+    return GaussiansProfileLUT(albedo, jnp.asarray(v, jnp.float32),
+                               jnp.full((n_gauss, 3), 1.0 / n_gauss, jnp.float32))
+
+
+def preintegrated_term(lut: str = "profile", kernel: str = "burley", n_gauss: int = 2,
+                       grid: tuple[int, int] = (8, 4), table_size: tuple[int, int] = (32, 16),
+                       kappa_max: float = 0.5, shadows: bool = False, bias: float = SHADOW_BIAS,
+                       name: str = "preintegrated") -> Term:
+    """Penner's pre-integrated diffuse term (profile-computed or directly fitted table)."""
+    if lut not in LUT_KINDS:
+        raise ValueError(f"lut: use one of {LUT_KINDS}, got {lut!r}.")
+    if kernel not in ("burley", "gaussians"):
+        raise ValueError(f"preintegrated kernel: use 'burley' or 'gaussians', got {kernel!r}.")
+    if lut == "grid":
+        cons = GridLUT(Positive())
+    elif kernel == "burley":
+        cons = BurleyProfileLUT(Unit(), Positive(floor=1e-3))
+    else:
+        cons = GaussiansProfileLUT(Unit(), Positive(floor=1e-6), Simplex())
+
+    def table_of(p):
+        if lut == "grid":
+            return p.table
+        if kernel == "burley":
+            tab = penner_lut(lambda rr: burley_profile(p.d, rr[..., None]), jnp.max(p.d),
+                             table_size[0], table_size[1], kappa_max)
+        else:
+            tab = penner_lut(lambda rr: gaussians_profile(p.variances, p.weights, rr),
+                             jnp.sqrt(jnp.max(p.variances)), table_size[0], table_size[1], kappa_max)
+        return tab * p.albedo
+
+    def render(p, buffers, light, sh, aux=None):
+        tab = table_of(p) if aux is None else aux
+        kappa = jnp.clip(buffers.screen.curvature, 0.0, kappa_max)
+        d = lut2d_lookup(tab, sh.n_dot_l[..., 0], kappa, (-1.0, 1.0), (0.0, kappa_max))
+        vis = screen_visibility(buffers, light, bias) if shadows else 1.0
+        return sh.mask * d / jnp.pi * sh.irradiance * vis
+
+    passes = {"curvature"} | ({"shadow_map"} if shadows else set())
+    return Term(name=name, init=lambda prior: _guess(prior, lut, kernel, n_gauss, grid, kappa_max),
+                constraints=cons, render=render, prepare=lambda p, buffers: table_of(p),
+                passes=frozenset(passes),
+                options={"lut": lut, "kernel": kernel if lut == "profile" else "",
+                         "n_gauss": n_gauss if (lut == "profile" and kernel == "gaussians") else 0,
+                         "grid": list(grid) if lut == "grid" else [], "table_size": list(table_size),
+                         "kappa_max": kappa_max, "shadows": shadows, "bias": bias})

@@ -1,0 +1,36 @@
+"""Shared test set-up: a persistent render/pass cache under .cache/ (CI starts it empty), tiny
+scenes, and JAX on the CPU."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("DIFFTRANS_CACHE", str(ROOT / ".cache" / "difftrans-test"))
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+
+def tiny(name: str, res=(32, 32), n_lights: int | None = None):
+    """A preset at a small resolution, optionally with only its first ``n_lights`` lights."""
+    from difftrans.scene import load_scene
+
+    sc = load_scene(name, resolution=res)
+    if n_lights is not None:
+        lights = sc.lights[:n_lights]
+        sc = sc.with_lights(lights, heldout=[lt.name for lt in lights if lt.name in sc.heldout])
+    return sc
+
+
+@pytest.fixture(scope="session")
+def tiny_scene():
+    return tiny
+
+
+@pytest.fixture
+def fresh_cache(tmp_path, monkeypatch):
+    """An empty cache folder for tests of the cache itself."""
+    monkeypatch.setenv("DIFFTRANS_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache"
