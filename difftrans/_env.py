@@ -82,7 +82,8 @@ def mitsuba() -> ModuleType:
         RuntimeError: when ``DIFFTRANS_VARIANT`` names a variant that cannot be set.
     """
     lib = find_libllvm()
-    if lib and not os.environ.get("DRJIT_LIBLLVM_PATH"):
+    if lib and os.environ.get("DRJIT_LIBLLVM_PATH") != lib:
+        # unset, or naming a file that does not exist (find_libllvm then searched): use ours
         os.environ["DRJIT_LIBLLVM_PATH"] = lib
     import mitsuba as mi  # noqa: PLC0415  (deliberately late: env var first)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Annotated
 
@@ -72,6 +73,94 @@ def gbuffer(scene: Annotated[str, typer.Argument(help="preset name or scene .tom
     except (ValueError, KeyError, FileNotFoundError) as exc:
         _fail(exc)
     typer.echo(f"wrote {len(names)} buffers to {out}: {', '.join(names)}")
+
+
+def _parse_options(items: list[str] | None) -> dict:
+    """``key=value`` strings -> dict (values parsed as JSON when possible: 8, true, "x", [1,2])."""
+    import json
+
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--option: expected key=value, got {item!r}.")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k.strip()] = v
+    return out
+
+
+@app.command()
+def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")], out: OutOpt,
+        model: Annotated[str, typer.Option(help="lambert|wrap|depthmap|fog|tsd|combined|preintegrated|auto")] = "auto",
+        spp: Annotated[int, typer.Option(help="samples per pixel of the training ground truth")] = 64,
+        score_spp: Annotated[int, typer.Option("--score-spp", help="spp of the scoring reference")] = 4096,
+        res: ResOpt = None,
+        steps: Annotated[int, typer.Option(help="optimiser step budget")] = 300,
+        optimizer: Annotated[str, typer.Option(help="adam|lbfgs|lm")] = "adam",
+        restarts: Annotated[int, typer.Option(help="random restarts (fit stability)")] = 0,
+        seed: Annotated[int, typer.Option(help="seed of the random restarts")] = 0,
+        loss: Annotated[str, typer.Option(help="log|srgb|l2|flip")] = "log",
+        lr: Annotated[float, typer.Option(help="Adam learning rate")] = 0.05,
+        supersample: Annotated[int, typer.Option(help="k×k sub-samples per pixel")] = 1,
+        shadow_res: Annotated[int, typer.Option(help="light-space map texels per side")] = 512,
+        uv_res: Annotated[int, typer.Option(help="UV map texels per side")] = 128,
+        option: Annotated[list[str] | None, typer.Option("--option", "-o", help="model option key=value (repeat)")] = None,
+        quick_selection: Annotated[bool, typer.Option(help="fewer auto candidates")] = False):
+    """Fit a trick to Mitsuba ground truth; write params.json, report.json and report.md."""
+    from .fit import FitConfig, fit_scene, write_outputs
+    from .render.passes import PassOptions
+
+    try:
+        sc = _scene(scene, res)
+        cfg = FitConfig(spp=spp, score_spp=score_spp, steps=steps, optimizer=optimizer,
+                        restarts=restarts, seed=seed, loss=loss, lr=lr,
+                        passes=PassOptions(supersample=supersample, shadow_resolution=shadow_res,
+                                           uv_resolution=uv_res))
+        outcome = fit_scene(sc, model, cfg, options=_parse_options(option),
+                            quick_selection=quick_selection)
+        paths = write_outputs(outcome, out)
+    except (ValueError, KeyError, FileNotFoundError) as exc:
+        _fail(exc)
+    f = outcome.fit
+    typer.echo(f"{sc.summary()}\nmodel {f.model.name}: held-out ΔE00 {f.heldout_mean['delta_e00_mean']:.3f} "
+               f"(Lambert {outcome.lambert.heldout_mean['delta_e00_mean']:.3f}, noise floor "
+               f"{outcome.data.floor['delta_e00_mean']:.3f})\nreport: {paths['report']}")
+
+
+@app.command()
+def demo(out: OutOpt = "out/demo",
+         steps: Annotated[int, typer.Option(help="optimiser step budget")] = 200):
+    """The default job: fit the skin sphere under a ring of lights with --model auto."""
+    from .fit import FitConfig, fit_scene, write_outputs
+    from .render.passes import PassOptions
+    from .scene import load_scene
+
+    sc = load_scene("skin_sphere")
+    cfg = FitConfig(spp=64, score_spp=1024, steps=steps,
+                    passes=PassOptions(shadow_resolution=256, uv_resolution=64))
+    typer.echo(f"demo: {sc.summary()}; fitting --model auto (score reference {cfg.score_spp} spp)")
+    outcome = fit_scene(sc, "auto", cfg, quick_selection=True)
+    paths = write_outputs(outcome, out)
+    f = outcome.fit
+    typer.echo(f"chosen model: {outcome.selection.chosen_label}; held-out ΔE00 "
+               f"{f.heldout_mean['delta_e00_mean']:.3f} vs Lambert "
+               f"{outcome.lambert.heldout_mean['delta_e00_mean']:.3f}\nreport: {os.path.abspath(paths['report'])}")
+
+
+@app.command("export")
+def export_cmd(params: Annotated[str, typer.Argument(help="params.json written by `difftrans fit`")],
+               out: OutOpt,
+               fmt: Annotated[str, typer.Option("--format", help="glsl|hlsl|textures|json")]):
+    """Export fitted parameters as a GLSL/HLSL shader, lookup textures or engine settings (JSON)."""
+    from .export import export_command
+
+    try:
+        msg = export_command(params, fmt, out)
+    except (ValueError, KeyError, FileNotFoundError) as exc:
+        _fail(exc)
+    typer.echo(msg)
 
 
 def main(argv=None):

@@ -91,9 +91,10 @@ def read_exr(path: str) -> tuple[np.ndarray, dict]:
     with OpenEXR.File(path, separate_channels=True) as f:
         ch = f.channels()
         header = dict(f.header())
-        order = [c for c in ("R", "G", "B", "A") if c in ch] or [c for c in ("Y", "A") if c in ch]
-        if not order:
-            order = sorted(ch)
+        if any(c in ch for c in ("R", "G", "B")):
+            order = [c for c in ("R", "G", "B", "A") if c in ch]
+        else:  # luminance (+ alpha) images; anything else in name order
+            order = [c for c in ("Y", "A") if c in ch] or sorted(ch)
         img = np.stack([np.array(ch[c].pixels, dtype=np.float32) for c in order], axis=-1)
     return img, header
 

@@ -83,10 +83,29 @@ class MeshData:
         return trimesh.Trimesh(self.vertices, self.faces, vertex_normals=self.normals, process=False)
 
     def contains(self, points: np.ndarray) -> np.ndarray:
-        """Whether each point [N, 3] (mm) lies inside the closed surface (ray-parity test)."""
-        merged = self.trimesh()
-        merged.merge_vertices(merge_tex=True, merge_norm=True)
-        return merged.contains(np.asarray(points, float).reshape(-1, 3))
+        """Whether each point [N, 3] (mm) lies inside the closed surface.
+
+        Generalised winding number > ½ (the triangles' signed solid angles, Van Oosterom &
+        Strackee 1983, summed over 4π): exact for a closed, outward-wound surface, robust on edges
+        and vertices, and NumPy only (trimesh's ``contains`` needs the optional ``rtree``).
+        """
+        pts = np.asarray(points, float).reshape(-1, 3)
+        tri = self.vertices[self.faces]  # [F, 3, 3]
+        out = np.zeros(len(pts), bool)
+        lo, hi = self.bounds
+        todo = np.nonzero(np.all((pts >= lo) & (pts <= hi), axis=1))[0]  # outside the box: outside
+        chunk = max(1, 500_000 // max(len(tri), 1))
+        for s in range(0, len(todo), chunk):
+            idx = todo[s:s + chunk]
+            r = tri[None] - pts[idx, None, None, :]  # [n, F, 3, 3]
+            a, b, c = r[..., 0, :], r[..., 1, :], r[..., 2, :]
+            la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+            det = np.einsum("...i,...i->...", a, np.cross(b, c))
+            den = (la * lb * lc + np.einsum("...i,...i->...", a, b) * lc
+                   + np.einsum("...i,...i->...", a, c) * lb + np.einsum("...i,...i->...", b, c) * la)
+            w = (2.0 * np.arctan2(det, den)).sum(1) / (4.0 * np.pi)
+            out[idx] = w > 0.5
+        return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -290,22 +309,33 @@ def _spherical_uv(vertices: np.ndarray, faces: np.ndarray):
     u = (phi + np.pi) / (2 * np.pi)
     v = 1.0 - theta / np.pi
     uv = np.stack([u, v], 1)
+    # a vertex on the polar axis has no longitude: it is split per face and takes the mean u of
+    # the face's other vertices (else its arbitrary u stretches, even flips, the polar triangles)
+    pole = np.hypot(d[:, 0], d[:, 1]) < 1e-9
     # split faces that straddle the seam: move their small-u vertices to u + 1 copies
-    fu = u[faces]
-    wrap = (fu.max(1) - fu.min(1)) > 0.5
+    fu = np.where(pole[faces], np.nan, u[faces])
+    with np.errstate(invalid="ignore"):
+        wrap = (np.nanmax(fu, 1) - np.nanmin(fu, 1)) > 0.5
     new_verts = list(range(len(vertices)))
     new_uv = [*uv]
     faces = faces.copy()
     extra: dict[int, int] = {}
-    for fi in np.nonzero(wrap)[0]:
+    for fi in np.nonzero(wrap | pole[faces].any(1))[0]:
         for k in range(3):
             vi = faces[fi, k]
-            if u[vi] < 0.5:
+            if wrap[fi] and not pole[vi] and u[vi] < 0.5:
                 if vi not in extra:
                     extra[vi] = len(new_verts)
                     new_verts.append(vi)
                     new_uv.append(np.array([u[vi] + 1.0, v[vi]]))
                 faces[fi, k] = extra[vi]
+        for k in range(3):
+            vi = faces[fi, k]
+            if vi < len(vertices) and pole[vi]:
+                others = [new_uv[faces[fi, j]][0] for j in range(3) if j != k]
+                faces[fi, k] = len(new_verts)
+                new_verts.append(vi)
+                new_uv.append(np.array([float(np.mean(others)), v[vi]]))
     uv = np.asarray(new_uv)
     uv[:, 0] /= uv[:, 0].max()
     vmap = np.asarray(new_verts)

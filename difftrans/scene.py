@@ -311,7 +311,9 @@ def _parse_mesh(path: str, t: dict, base_dir: str | None) -> tuple[_meshes.MeshD
             if isinstance(v, list):
                 params[k] = _vec(f"{path}.{k}", v, len(v), positive=True)
             else:
-                params[k] = _num(f"{path}.{k}", v, lo=0.0, lo_open=k != "amplitude")
+                num = _num(f"{path}.{k}", v, lo=0.0, lo_open=k != "amplitude")
+                # whole numbers stay int: counts (subdivisions, sections) must not become floats
+                params[k] = v if isinstance(v, int) else num
         try:
             tm = _meshes.builtin(shape, **params)
         except ValueError as exc:

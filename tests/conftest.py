@@ -11,6 +11,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("DIFFTRANS_CACHE", str(ROOT / ".cache" / "difftrans-test"))
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# compiled XLA programs persist between local runs (CI starts with an empty cache)
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".cache" / "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 
 def tiny(name: str, res=(32, 32), n_lights: int | None = None):

@@ -113,7 +113,8 @@ class LightMap:
 
     Attributes:
         depth: [R, R] distance from the light to the nearest surface, mm (``far`` on a miss):
-            radial distance for perspective maps, distance from the near plane for orthographic.
+            radial distance for perspective maps, distance from the near plane for orthographic
+            (negative for a shadow map's solid lying before that plane, towards the light).
         normal: [R, R, 3] unit normal at that surface (for Fresnel at the entry point).
         view_proj: [4, 4] world → clip matrix; texel coords = ((ndc.x+1)/2·R, (1−ndc.y)/2·R).
         origin: [3] light position (perspective) or a point on the near plane (orthographic), mm.

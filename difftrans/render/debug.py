@@ -25,6 +25,10 @@ __all__ = ["write_gbuffer_debug", "DEBUG_PASSES"]
 DEBUG_PASSES = frozenset({"screen", "curvature", "view_thickness", "depth_map", "shadow_map",
                           "exact", "uv"})
 
+# compiled once per map size (op-by-op dispatch compiles every primitive for every new shape)
+_depth_thickness = jax.jit(shadowmap.depth_thickness)
+_shadow_visibility = jax.jit(shadowmap.shadow_visibility)
+
 
 def _colour(a: np.ndarray, mask=None) -> np.ndarray:
     """uint8 preview: 3-vectors as RGB (rescaled to the buffer's range), 2-vectors as RG, scalars
@@ -78,16 +82,16 @@ def write_gbuffer_debug(scene: Scene, out: str, opts: PassOptions = PassOptions(
         _write(out, "uv_normal", b.uv.normal, um, names)
         _write(out, "uv_chart", np.asarray(b.uv.chart, np.float32), um, names)
         _write(out, "uv_texels_per_mm", b.uv.texels_per_mm, um, names)
-    for i, name in enumerate(si.light_names):
+    for i in range(len(si.light_names)):
         li = jax.tree.map(lambda x, i=i: x[i], si.lights)
         if li.depth_map is not None:
             _write(out, f"light{i}_depth", li.depth_map.depth, None, names)
             _write(out, f"light{i}_normal", li.depth_map.normal, None, names)
-            t = shadowmap.depth_thickness(li.depth_map, s.position)
+            t = _depth_thickness(li.depth_map, s.position)
             _write(out, f"light{i}_thickness_map", np.where(m, np.asarray(t), 0.0), m, names)
         if li.shadow_map is not None:
             _write(out, f"light{i}_shadow_depth", li.shadow_map.depth, None, names)
-            v = shadowmap.shadow_visibility(li.shadow_map, s.position)
+            v = _shadow_visibility(li.shadow_map, s.position, normal=s.normal)
             _write(out, f"light{i}_visible_shadowmap", np.where(m, np.asarray(v), 0.0), m, names)
         if li.exact is not None:
             _write(out, f"light{i}_thickness_exact", li.exact.entry_thickness, m, names)

@@ -114,6 +114,8 @@ def transmission_term(profile: str = "ramp", ramp_size: int = 8, t_max: float | 
         raise ValueError(f"transmission profile: use one of {TRANSMISSION_PROFILES}, got {profile!r}.")
     if thickness not in THICKNESS_SOURCES:
         raise ValueError(f"thickness: use one of {THICKNESS_SOURCES}, got {thickness!r}.")
+    if filtering not in ("bilinear", "nearest"):
+        raise ValueError(f"filtering: use 'bilinear' or 'nearest', got {filtering!r}.")
     if profile == "ramp" and ramp_size < 1:
         raise ValueError(f"ramp_size: need >= 1 texel, got {ramp_size}.")
     t_max = float(t_max if t_max is not None else 20.0)

@@ -66,6 +66,8 @@ def fog_term(form: str = "physical", ramp_size: int = 8, t_max: float | None = N
     """The volume-fog term (it draws the whole image, backdrop included)."""
     if form not in FOG_FORMS:
         raise ValueError(f"fog form: use one of {FOG_FORMS}, got {form!r}.")
+    if form != "physical" and ramp_size < 1:
+        raise ValueError(f"ramp_size: need >= 1 texel, got {ramp_size}.")
     t_max = float(t_max if t_max is not None else 30.0)
     if form == "physical":
         cons = PhysicalFog(Positive(), Positive())
@@ -88,8 +90,10 @@ def fog_term(form: str = "physical", ramp_size: int = 8, t_max: float | None = N
         elif form == "ramp":
             fogged = l0 * ramp_lookup(p.extinction, t, 0.0, t_max) + e * ramp_lookup(p.inscatter, t, 0.0, t_max)
         else:
-            fogged = l0 + e * ramp_lookup(p.ramp, t, 0.0, t_max) * (t[..., None] > 0)
-        return jnp.where(sh.mask > 0, fogged, l0)
+            fogged = l0 + e * ramp_lookup(p.ramp, t, 0.0, t_max)
+        # no fog on the ray (or an unpaired, invalid one): the backdrop, whatever the ramps' t = 0
+        # texels hold (the physical form gives it by itself)
+        return jnp.where((sh.mask > 0) & (t[..., None] > 0), fogged, l0)
 
     return Term(name=name, init=lambda prior: _guess(prior, form, ramp_size, t_max), constraints=cons,
                 render=render, passes=frozenset({"view_thickness", "backdrop"}),

@@ -12,10 +12,11 @@ import numpy as np
 
 from ..meshes import MeshData
 from ..scene import Light, Scene
+from ..truth.mitsuba_scene import camera_inside
 from .raycast import RayCaster
 
 __all__ = ["screen_buffers", "view_thickness", "vertex_curvature", "light_exact",
-           "interpolate", "welded_index"]
+           "interpolate", "welded_index", "occluder_sphere"]
 
 
 def welded_index(mesh: MeshData) -> np.ndarray:
@@ -129,13 +130,49 @@ def view_thickness(rc: RayCaster, supersample: int = 1, max_hits: int = 64) -> d
     o, d = rc.camera_rays(k)
     t_op = rc.opaque_depth(o, d)
     ts, enter = rc.volume_crossings(o, d, max_hits=max_hits)
-    first_exit = np.isfinite(ts[:, 0]) & ~enter[:, 0]
-    thick, ok = _segment_lengths(ts, enter, np.where(np.isfinite(t_op), t_op, np.inf), first_exit)
+    # whether rays start inside comes from the camera's position (a closed mesh's parity test),
+    # not from the first crossing: through the hole of an open mesh the first crossing is an
+    # exit too, and must be reported invalid rather than as a camera inside the volume
+    start_inside = np.full(len(o), camera_inside(scene))
+    limit = np.where(np.isfinite(t_op), t_op, np.inf)
+    thick, ok = _segment_lengths(ts, enter, limit, start_inside)
+    # a ray through a vertex or along an edge can slip between triangles (float ray-triangle
+    # tests are not watertight) and lose a crossing: retry unpaired rays moved sideways by
+    # 1e-4 of the object's size (an open mesh's holes stay unpaired)
+    _, radius = scene.mesh.bounding_sphere
+    for attempt in range(2):
+        bad = np.nonzero(~ok)[0]
+        if not len(bad):
+            break
+        side = _unit(np.cross(d[bad], [0.6, 0.48, 0.64] if attempt == 0 else [-0.64, 0.6, 0.48]))
+        o2 = o[bad] + side * (1e-4 * (1.0 + radius))
+        ts2, enter2 = rc.volume_crossings(o2, d[bad], max_hits=max_hits)
+        th2, ok2 = _segment_lengths(ts2, enter2, limit[bad], start_inside[bad])
+        thick[bad] = np.where(ok2, th2, thick[bad])
+        ok[bad] = ok2
     thick = np.where(ok, np.maximum(thick, 0.0), 0.0)
     shape = (h * k, w * k)
     return {"thickness": thick.reshape(shape).astype(np.float32),
             "opaque_depth": t_op.reshape(shape).astype(np.float32),
             "valid": ok.reshape(shape).astype(np.float32)}
+
+
+def occluder_sphere(scene: Scene) -> tuple[np.ndarray, float]:
+    """(centre [3], radius) mm of a sphere enclosing the object, the opaque solids and the
+    backdrop: every occluder a directional light's rays can meet."""
+    pts = np.concatenate([scene.mesh.vertices] + [s.mesh.vertices for s in scene.solids])
+    lo, hi = pts.min(0), pts.max(0)
+    extra = []
+    if scene.backdrop is not None:
+        half = 0.5 * float(np.hypot(*scene.backdrop.size))
+        bc = np.asarray(scene.backdrop.center, float)
+        lo, hi = np.minimum(lo, bc - half), np.maximum(hi, bc + half)
+        extra.append((bc, half))
+    c = 0.5 * (lo + hi)
+    r = float(np.linalg.norm(pts - c, axis=1).max())
+    for bc, half in extra:
+        r = max(r, float(np.linalg.norm(bc - c)) + half)
+    return c, r
 
 
 def light_rays(scene: Scene, light: Light, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -171,7 +208,15 @@ def light_exact(rc: RayCaster, light: Light, screen: dict[str, np.ndarray],
     inside = (np.where(before & ~enter, ts, 0.0).sum(1) - np.where(before & enter, ts, 0.0).sum(1)
               + n_open * dist)
     first = np.where(before[:, 0], ts[:, 0], dist)
-    t_op = rc.opaque_depth(o, d) if rc.has_solids else np.full(len(p), np.inf)
+    t_op = np.full(len(p), np.inf)
+    if rc.has_solids and light.type == "directional":
+        # opaque occluders may lie beyond the object's bounding sphere, towards the light: start
+        # those rays outside every occluder and measure from the same origin as the volume's
+        c, r = occluder_sphere(scene)
+        lead = np.maximum(np.linalg.norm(p - c, axis=1) + r + 1.0 - dist, 0.0)
+        t_op = rc.opaque_depth(o - d * lead[:, None], d) - lead
+    elif rc.has_solids:
+        t_op = rc.opaque_depth(o, d)
     out["entry_thickness"][mask] = dist - first
     out["inside_length"][mask] = np.clip(inside, 0.0, None)
     out["visible"][mask] = (~before[:, 0]) & (t_op >= dist - eps)

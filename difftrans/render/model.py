@@ -90,7 +90,8 @@ def shade_inputs(buffers: Buffers, light: LightInput) -> Shading:
 
 def screen_visibility(buffers: Buffers, light: LightInput, bias: float):
     """[Hk, Wk, 1] shadow-map visibility of the screen samples (2×2 PCF)."""
-    v = shadowmap.shadow_visibility(light.shadow_map, buffers.screen.position, bias)
+    s = buffers.screen
+    v = shadowmap.shadow_visibility(light.shadow_map, s.position, bias, normal=s.normal)
     return v[..., None]
 
 
@@ -193,8 +194,17 @@ class Model:
                 "terms": {t.name: dict(t.options) for t in self.terms},
                 "passes": sorted(self.passes)}
 
+    def _key(self) -> tuple:
+        # every static choice that changes the traced function: the model's options and each
+        # term's (these also hold values a prior set, e.g. kappa_max, that ``options`` may lack)
+        def items(d):
+            return tuple(sorted((k, str(v)) for k, v in d.items()))
+
+        return (self.name, items(self.options), self.over_backdrop,
+                tuple((t.name, items(t.options)) for t in self.terms))
+
     def __hash__(self):  # models are used as static jit arguments
-        return hash((self.name, tuple(sorted((k, str(v)) for k, v in self.options.items()))))
+        return hash(self._key())
 
     def __eq__(self, other):
-        return isinstance(other, Model) and hash(self) == hash(other) and self.name == other.name
+        return isinstance(other, Model) and self._key() == other._key()

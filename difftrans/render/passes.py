@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..scene import Light, Scene
 from ..cache import ArrayCache, make_key
+from ..scene import Light, Scene
 from . import gbuffer, shadowmap, texspace
 from .buffers import Buffers, LightExact, LightInput, LightMap, Screen, UVMaps, ViewThickness
 from .lights import light_arrays
@@ -90,7 +90,8 @@ def _cached(kind: str, key_fields: dict, compute):
 
 
 def _screen(scene, opts, curvature):
-    return _cached("screen", {"scene": scene.hash(), "k": opts.supersample, "curv": curvature},
+    return _cached("screen", {"scene": scene.hash(), "k": opts.supersample, "curv": curvature,
+                              "rev": 2},  # rev 2: distances from the camera centre
                    lambda: gbuffer.screen_buffers(raycaster(scene), opts.supersample, curvature))
 
 
@@ -107,7 +108,8 @@ def build_buffers(scene: Scene, passes, opts: PassOptions = PassOptions()) -> Bu
     screen = Screen(**{k: jnp.asarray(v) for k, v in scr.items()}, supersample=opts.supersample)
     vt = None
     if "view_thickness" in passes:
-        a = _cached("view_thickness", {"scene": scene.hash(), "k": opts.supersample, "hits": opts.max_hits},
+        a = _cached("view_thickness", {"scene": scene.hash(), "k": opts.supersample, "hits": opts.max_hits,
+                                        "rev": 2},  # rev 2: holes invalid, slipped rays retried
                     lambda: gbuffer.view_thickness(raycaster(scene), opts.supersample, opts.max_hits))
         vt = ViewThickness(**{k: jnp.asarray(v) for k, v in a.items()})
     uv = None

@@ -11,6 +11,7 @@ uses sub-pixel centres ``(x + (i + 0.5)/k) / W``. Mitsuba reports barycentric co
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import numpy as np
 
 from .._env import mitsuba
@@ -67,7 +68,10 @@ class RayCaster:
         px = ((xs + 0.5) / (w * k)).ravel().astype(np.float32)
         py = ((ys + 0.5) / (h * k)).ravel().astype(np.float32)
         ray, _ = self.sensor.sample_ray(0.0, 0.0, mi.Point2f(px, py), mi.Point2f(0.5, 0.5))
-        o, d = _np3(ray.o), _np3(ray.d)
+        d = _np3(ray.d)
+        # Mitsuba starts camera rays on the near-clip plane; distances here are measured from
+        # the camera centre, so the rays start there
+        o = np.broadcast_to(np.asarray(self.scene.camera.origin, np.float64), d.shape).copy()
         return o, d / np.linalg.norm(d, axis=1, keepdims=True)
 
     # ---- intersection --------------------------------------------------------------------

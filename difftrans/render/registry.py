@@ -115,4 +115,6 @@ def make_model(name: str, prior: Prior | None = None, **options) -> Model:
     all_opts = dict(options)
     if t_max is not None and name in ("depthmap", "fog", "combined"):
         all_opts.setdefault("t_max", t_max)
+    if name == "preintegrated":  # the prior-derived default, so make_model(name, **options) rebuilds it
+        all_opts.setdefault("kappa_max", kmax)
     return Model(name=name, terms=terms, options=all_opts, over_backdrop=(name == "fog"))

@@ -23,13 +23,13 @@ import numpy as np
 
 from ..scene import Light, Scene
 from .buffers import LightMap
-from .gbuffer import interpolate
+from .gbuffer import interpolate, occluder_sphere
 from .numerics import safe_div, safe_norm
 from .raycast import RayCaster
 from .sampling import bilinear, bilinear_taps, nearest
 
 __all__ = ["render_light_map", "light_frame", "project", "light_distance", "sample_depth",
-           "depth_thickness", "shadow_visibility", "entry_normal"]
+           "depth_thickness", "shadow_visibility", "entry_normal", "texel_footprint"]
 
 _MARGIN = 1.05
 
@@ -109,7 +109,14 @@ def render_light_map(rc: RayCaster, light: Light, resolution: int = 512, *,
     nrm = interpolate(rc.scene.mesh, rc.scene.mesh.normals, hv.prim, hv.bary)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-20)
     if occluders == "all" and rc.has_solids:
-        hs = rc.first_hit(o, d, target="solids")
+        lead = 0.0
+        if fr["ortho"]:
+            # solids may lie before the near plane (towards the light): start their rays outside
+            # every occluder; depth stays measured from the near plane (negative before it)
+            c, r = occluder_sphere(rc.scene)
+            lead = max(0.0, r + 1.0 - float(np.dot(c - fr["origin"], fr["axis"])))
+        hs = rc.first_hit(o - fr["axis"] * lead if lead else o, d, target="solids")
+        hs.t = hs.t - lead
         closer = hs.t < t
         t = np.where(closer, hs.t, t)
         nrm = np.where(closer[:, None], hs.n_geo, nrm)
@@ -170,9 +177,28 @@ def depth_thickness(lm: LightMap, p, bias=0.0, filtering: str = "bilinear"):
     return jnp.maximum(light_distance(lm, p) - sample_depth(lm, p, filtering) - bias, 0.0)
 
 
-def shadow_visibility(lm: LightMap, p, bias=0.05, filtering: str = "bilinear"):
+def texel_footprint(lm: LightMap, p):
+    """World size [...] (mm) of one map texel at the depth of p."""
+    res = lm.depth.shape[0]
+    # row 0 of view_proj is (right axis)/tan(half fov), or (right axis)/half size (ortho)
+    inv = jnp.sqrt(jnp.sum(lm.view_proj[0, :3] ** 2))
+    scale = 2.0 / (res * inv)
+    return scale * jnp.where(lm.ortho > 0.5, 1.0, light_distance(lm, p))
+
+
+def shadow_visibility(lm: LightMap, p, bias=0.05, filtering: str = "bilinear", normal=None,
+                      normal_offset: float = 1.5):
     """Shadow-map visibility [...] in [0, 1]: lit where distance − bias ≤ stored depth.
-    ``bilinear`` = 2×2 percentage-closer filtering; ``nearest`` = one hard comparison."""
+
+    Args:
+        bias: constant depth bias, mm.
+        filtering: ``bilinear`` = 2×2 percentage-closer filtering; ``nearest`` = one comparison.
+        normal: [..., 3] surface normals; when given, the lookup point moves ``normal_offset``
+            map texels along the normal first (normal-offset shadows: curved surfaces compare
+            against their neighbours' depths without self-shadowing "acne").
+    """
+    if normal is not None:
+        p = p + normal * (normal_offset * texel_footprint(lm, p))[..., None]
     xy, _ = project(lm, p)
     d = light_distance(lm, p)[..., None]
     if filtering == "nearest":

@@ -35,7 +35,7 @@ from ..fit.transforms import Positive, Simplex, Unit
 from . import kernels, shadowmap
 from .diffuse import _albedo_guess
 from .lights import incident
-from .model import SHADOW_BIAS, Prior, Term
+from .model import SHADOW_BIAS, Prior, Term, screen_visibility
 from .numerics import dot, safe_div
 from .sampling import bilinear, uv_to_texel
 
@@ -70,7 +70,8 @@ def texel_irradiance(uv, light, shadows: bool, bias: float):
     wi, e, _ = incident(light.light, uv.position)
     irr = e * jnp.maximum(dot(uv.normal, wi), 0.0)
     if shadows:
-        irr = irr * shadowmap.shadow_visibility(light.shadow_map, uv.position, bias)[..., None]
+        vis = shadowmap.shadow_visibility(light.shadow_map, uv.position, bias, normal=uv.normal)
+        irr = irr * vis[..., None]
     return irr
 
 
@@ -122,7 +123,9 @@ def blur_texture(image, uv, prep: dict, edge: str = "dilate"):
         src = image * uv.mask[..., None]
     spec = jnp.fft.rfft2(src, s=(2 * n, 2 * m), axes=(0, 1))
     out = jax.vmap(lambda h: jnp.fft.irfft2(spec * h, s=(2 * n, 2 * m), axes=(0, 1))[:n, :m])(prep["response"])
-    out = safe_div(out, prep["den"], 1e-8)
+    # the weight is a blurred [0, 1] mask: below 1e-4 no chart texel is within reach, and the
+    # float32 FFT round-off (~1e-7) would make num/den garbage there (normalize, narrow kernels)
+    out = safe_div(out, prep["den"], 1e-4)
     return jnp.sum(out * prep["hat"][..., None], axis=0)
 
 
@@ -150,6 +153,8 @@ def tsd_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stretch:
         raise ValueError(f"edge: use one of {EDGES}, got {edge!r}.")
     if kernel == "gaussians" and n_gauss < 1:
         raise ValueError(f"n_gauss: need >= 1 Gaussian, got {n_gauss}.")
+    if stretch and levels < 2:  # one level spans no density range (0/0 in the level weights)
+        raise ValueError(f"levels: the stretch correction needs >= 2 density levels, got {levels}.")
     if kernel == "gauss":
         cons = GaussTSD(Unit(), Positive(), Unit())
     elif kernel == "gaussians":
@@ -168,8 +173,7 @@ def tsd_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stretch:
         n = uv.mask.shape[0]
         diffuse = bilinear(blurred, uv_to_texel(buffers.screen.uv, n, n), mode="clamp")
         if mix:
-            vis = (shadowmap.shadow_visibility(light.shadow_map, buffers.screen.position, bias)[..., None]
-                   if shadows else 1.0)
+            vis = screen_visibility(buffers, light, bias) if shadows else 1.0
             sharp = sh.irradiance * jnp.maximum(sh.n_dot_l, 0.0) * vis
             m = p.mix
             diffuse = (1.0 - m) * diffuse + m * sharp

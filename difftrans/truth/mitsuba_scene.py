@@ -16,9 +16,10 @@ import os
 import numpy as np
 
 from .. import imageio
+from .._env import mitsuba
+from ..cache import cache_root
 from ..meshes import MeshData
 from ..scene import Light, Scene
-from ..cache import cache_root
 
 __all__ = ["mesh_ply_path", "write_ply", "sensor_dict", "light_dict", "scene_dict",
            "volume_only_dict", "solids_only_dict", "INTEGRATOR"]
@@ -61,7 +62,7 @@ def mesh_ply_path(mesh: MeshData) -> str:
 
 
 def _to_world_look_at(origin, target, up):
-    import mitsuba as mi
+    mi = mitsuba()
     return mi.ScalarTransform4f().look_at(origin=list(origin), target=list(target), up=list(up))
 
 
@@ -91,7 +92,7 @@ def _rgb(v):
 
 def light_dict(light: Light) -> dict:
     """Mitsuba emitter for one light."""
-    import mitsuba as mi
+    mi = mitsuba()
     if light.type == "point":
         return {"type": "point", "position": list(light.position), "intensity": _rgb(light.intensity)}
     if light.type == "directional":
@@ -129,7 +130,7 @@ def _solid_shapes(scene: Scene) -> dict:
 
 
 def _backdrop_shape(scene: Scene) -> dict:
-    import mitsuba as mi
+    mi = mitsuba()
     b = scene.backdrop
     n = np.asarray(b.normal)
     c = np.asarray(b.center)

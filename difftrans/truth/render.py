@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._env import mitsuba
+from ..cache import ImageCache, make_key
 from ..scene import Light, Scene
 from . import mitsuba_scene as ms
-from ..cache import ImageCache, make_key
 
 __all__ = ["Truth", "render_light", "render_truth", "render_environment", "render_key", "save_truth",
            "render_scene_image"]

@@ -1,0 +1,128 @@
+"""``export(params.json, fmt, out_dir)``: validate everything, generate everything in memory, then
+write the files into a temporary folder and move them into ``out_dir``.
+
+Formats and the files they write (``MODEL`` = the params' model name):
+
+=========== ==============================================================================
+``glsl``    ``difftrans_MODEL.glsl`` (GLSL 330 core, no ``#version``) and ``glsl.json``
+            (its entry points, uniforms, textures and notes)
+``hlsl``    ``difftrans_MODEL.hlsl`` and ``hlsl.json``
+``textures`` every lookup table as ``NAME.linear16.png`` + ``NAME.linear.exr`` and
+            ``textures.json`` (sizes, axes, scales, and the non-table constants)
+``json``    ``engine.json``: constants with units, the blur kernel, engine profile settings,
+            and what does not map
+=========== ==============================================================================
+
+Nothing is half-written on error: the params file is validated and every file's content computed
+before the first byte is written; files go to a hidden temporary folder next to ``out_dir``
+(through :func:`difftrans.imageio.atomic_write`) and are then moved in with ``os.replace`` (the
+whole folder is renamed when ``out_dir`` does not exist yet). Existing files of other formats in
+``out_dir`` are left alone.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+
+from .. import imageio
+from .codegen import DIALECTS
+from .engine import engine_mapping
+from .luts import model_luts
+from .params import LoadedParams, load_params
+from .shaders import shader_interface, shader_source
+from .textures import write_textures
+
+FORMATS = ("glsl", "hlsl", "textures", "json")
+
+__all__ = ["FORMATS", "export", "export_loaded", "export_command", "shader_filename"]
+
+
+def shader_filename(model_name: str, dialect: str) -> str:
+    return f"difftrans_{model_name}.{dialect}"
+
+
+def _plan(lp: LoadedParams, fmt: str) -> dict[str, Callable[[str], None]]:
+    """file name -> writer(folder); every content computed here, before anything is written."""
+    if fmt in DIALECTS:
+        d = DIALECTS[fmt]
+        src = shader_source(lp, d)
+        try:
+            src.code.encode("ascii")
+        except UnicodeEncodeError as exc:  # drivers differ on non-ASCII source text
+            raise ValueError(f"{fmt}: generated code is not ASCII ({exc}).") from None
+        name = shader_filename(lp.name, d.ext)
+        iface = shader_interface(src, lp, name)
+
+        def write_code(folder, code=src.code, name=name):
+            imageio.atomic_write(os.path.join(folder, name), lambda tmp: _write_text(tmp, code))
+
+        return {name: write_code,
+                f"{fmt}.json": lambda folder: imageio.write_json(os.path.join(folder, f"{fmt}.json"), iface)}
+    if fmt == "textures":
+        luts = model_luts(lp)
+        for lut in luts:
+            if not lut.data.size or not (lut.data >= 0).all():
+                raise ValueError(f"params[{lut.param!r}]: a table must be non-negative to store as PNG16.")
+        return {"textures": lambda folder: write_textures(lp, luts, folder)}
+    if fmt == "json":
+        doc = engine_mapping(lp)
+        return {"engine.json": lambda folder: imageio.write_json(os.path.join(folder, "engine.json"), doc)}
+    raise ValueError(f"format: use one of {', '.join(FORMATS)}, got {fmt!r}.")
+
+
+def _write_text(path: str, text: str):
+    with open(path, "w", encoding="ascii") as f:
+        f.write(text)
+
+
+def export_loaded(lp: LoadedParams, fmt: str, out_dir: str) -> list[str]:
+    """Export an already loaded model (see :func:`export`); returns the written paths."""
+    plan = _plan(lp, fmt)
+    out_dir = os.path.abspath(out_dir)
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ValueError(f"out: {out_dir!r} exists and is not a folder.")
+    parent = os.path.dirname(out_dir)
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=f".tmp-export-{os.path.basename(out_dir)}-", dir=parent)
+    try:
+        os.chmod(tmp, 0o755)  # mkdtemp's 0700 would stick when the folder is renamed into place
+        for writer in plan.values():
+            writer(tmp)
+        names = sorted(os.listdir(tmp))
+        for n in names:  # atomic_write's temporary files are private (0600); these are for sharing
+            os.chmod(os.path.join(tmp, n), 0o644)
+        if not os.path.exists(out_dir):
+            os.rename(tmp, out_dir)
+        else:
+            for n in names:
+                os.replace(os.path.join(tmp, n), os.path.join(out_dir, n))
+            os.rmdir(tmp)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            shutil.rmtree(tmp)
+        raise
+    return [os.path.join(out_dir, n) for n in names]
+
+
+def export(params_path: str, fmt: str, out_dir: str) -> list[str]:
+    """Export a fitted ``params.json`` as ``fmt`` (glsl|hlsl|textures|json) into ``out_dir``.
+
+    Returns:
+        the paths written.
+
+    Raises:
+        ValueError: unknown format, or an invalid params file (nothing is written).
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"format: use one of {', '.join(FORMATS)}, got {fmt!r}.")
+    return export_loaded(load_params(params_path), fmt, out_dir)
+
+
+def export_command(params: str, fmt: str, out: str) -> str:
+    """What ``difftrans export PARAMS --format FMT --out DIR`` runs: the one-line summary to print."""
+    paths = export(params, fmt, out)
+    return f"wrote {len(paths)} file(s) to {os.path.abspath(out)}: " + ", ".join(os.path.basename(p) for p in paths)

@@ -1,0 +1,120 @@
+"""Shared set-up of the export tests: every model configuration whose exported code differs, the
+tiny scenes they run on, and builders for params documents and inputs (no fitting: parameters are
+the model's physical guess perturbed in unconstrained space, so every channel differs).
+
+Scenes: ``skin_sphere`` (point light), ``capsule_spot`` (spot), ``marble_dielectric``
+(directional light, rough-dielectric boundary: the GGX lobe is exported too) and ``fog_volume``
+(fog, with opaque solids: a separate shadow map), all 32×32 with one light, 64² light maps and a
+64² atlas.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ (conftest.tiny)
+
+import jax  # noqa: E402
+
+from conftest import tiny  # noqa: E402
+
+RES = (32, 32)
+PASS_KW = {"shadow_resolution": 64, "uv_resolution": 64, "backdrop_spp": 4}
+
+#: label -> (model name, options): every exported code path
+CONFIGS = {
+    "lambert": ("lambert", {}),
+    "lambert_noshadow": ("lambert", {"shadows": False}),
+    "wrap": ("wrap", {}),
+    "wrap_energy_shadow": ("wrap", {"variant": "energy", "shadows": True}),
+    "wrap_baked": ("wrap", {"variant": "baked", "ramp_size": 9}),
+    "depthmap_ramp": ("depthmap", {}),
+    "depthmap_ramp_nearest": ("depthmap", {"monotone": False, "filtering": "nearest", "front": "lambert"}),
+    "depthmap_exp_fresnel": ("depthmap", {"profile": "exp", "fresnel": True, "front": "lambert"}),
+    "depthmap_burley": ("depthmap", {"profile": "burley", "wrap_variant": "energy"}),
+    "depthmap_burley_exact": ("depthmap", {"profile": "burley", "thickness": "exact", "fresnel": True}),
+    "fog": ("fog", {}),
+    "fog_ramp": ("fog", {"form": "ramp", "ramp_size": 6}),
+    "fog_ramp_add": ("fog", {"form": "ramp_add", "ramp_size": 5}),
+    "tsd": ("tsd", {}),
+    "tsd_gaussians_norm": ("tsd", {"kernel": "gaussians", "n_gauss": 3, "edge": "normalize"}),
+    "tsd_burley_none": ("tsd", {"kernel": "burley", "edge": "none", "stretch": False, "mix": False,
+                                "shadows": False}),
+    "combined": ("combined", {"trans_bias": 0.2}),
+    "preintegrated": ("preintegrated", {"table_size": (16, 8)}),
+    "preintegrated_gaussians": ("preintegrated", {"kernel": "gaussians", "n_gauss": 2,
+                                                  "table_size": (16, 8), "shadows": True}),
+    "preintegrated_grid": ("preintegrated", {"lut": "grid", "grid": (6, 3)}),
+}
+
+#: configurations also checked under a spot and a directional light (with specular)
+LIGHT_KIND_CONFIGS = ("lambert", "wrap_baked", "depthmap_exp_fresnel", "tsd", "preintegrated")
+
+
+def scene_for(label: str, kind: str = "point") -> str:
+    if CONFIGS[label][0] == "fog":
+        return "fog_volume"
+    return {"point": "skin_sphere", "spot": "capsule_spot", "directional": "marble_dielectric"}[kind]
+
+
+@functools.cache
+def scene(name: str):
+    return tiny(name, RES, 1)
+
+
+@functools.cache
+def model_params(label: str, scene_name: str, seed: int = 3):
+    """(model, params) for a configuration on a scene: the physical guess, perturbed."""
+    from difftrans.render.model import prior_from_scene
+    from difftrans.render.registry import make_model
+
+    sc = scene(scene_name)
+    prior = prior_from_scene(sc)
+    name, opts = CONFIGS[label]
+    model = make_model(name, prior, **opts)
+    params = model.random_init(jax.random.PRNGKey(seed), prior, 0.3)
+    return model, params
+
+
+def document(label: str, scene_name: str | None = None) -> dict:
+    """A params.json document (the fit's layout) for a configuration."""
+    from difftrans.export import params_document_for
+
+    scene_name = scene_name or scene_for(label)
+    sc = scene(scene_name)
+    model, params = model_params(label, scene_name)
+    return params_document_for(model, params, eta=sc.eta, boundary=sc.boundary.type,
+                               roughness=sc.boundary.roughness, scene=sc.name, scene_hash=sc.hash())
+
+
+def loaded(label: str, scene_name: str | None = None):
+    from difftrans.export import parse_params
+
+    return parse_params(document(label, scene_name))
+
+
+def write_document(doc: dict, folder) -> str:
+    path = os.path.join(str(folder), "params.json")
+    with open(path, "w") as f:
+        json.dump(doc, f)
+    return path
+
+
+@functools.cache
+def inputs(label: str, scene_name: str):
+    """The model's passes (plus the depth map its exported shader reads) on the tiny scene."""
+    from difftrans.render.passes import PassOptions, build_inputs
+
+    model, _ = model_params(label, scene_name)
+    passes = set(model.passes)
+    if any(t.name == "transmission" for t in model.terms):
+        passes.add("depth_map")
+    return build_inputs(scene(scene_name), passes, PassOptions(**PASS_KW))
+
+
+def light0(inp):
+    return jax.tree.map(lambda x: x[0], inp.lights)

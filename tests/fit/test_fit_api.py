@@ -1,0 +1,171 @@
+"""Fitting on real (tiny) Mitsuba ground truth, the fit report, restarts, and bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from difftrans.fit import FitConfig, fit_scene, write_outputs
+from difftrans.fit.losses import image_loss, residuals
+from difftrans.fit.selection import choose
+from difftrans.render import PassOptions
+from difftrans.scene import scene_from_dict
+
+OPTS = PassOptions(shadow_resolution=128, uv_resolution=64)
+REPORT_KEYS = {"model", "scene", "train_lights", "heldout_lights", "per_light", "delta_e00_mean",
+               "jnd_share", "flip_mean", "rmse", "look_score", "lambert", "noise_floor",
+               "fit_seconds", "forward_ms", "n_params"}
+
+
+@pytest.fixture(scope="module")
+def small_sphere():
+    from difftrans.scene import load_scene
+
+    sc = load_scene("skin_sphere", resolution=(32, 32))
+    lights = sc.lights[:6]  # front, sides, back; ring2 held out
+    return sc.with_lights(lights, heldout=["ring2"])
+
+
+@pytest.fixture(scope="module")
+def wrap_outcome(small_sphere):
+    cfg = FitConfig(spp=32, score_spp=512, steps=120, passes=OPTS)
+    return fit_scene(small_sphere, "wrap", cfg)
+
+
+def test_wrap_beats_lambert_on_heldout_lights(wrap_outcome):
+    wrap = wrap_outcome.fit.heldout_mean["delta_e00_mean"]
+    lam = wrap_outcome.lambert.heldout_mean["delta_e00_mean"]
+    assert wrap < 0.8 * lam, (wrap, lam)
+    assert wrap_outcome.fit.heldout_mean["flip_mean"] < wrap_outcome.lambert.heldout_mean["flip_mean"]
+
+
+def test_report_files_and_keys(wrap_outcome, tmp_path):
+    paths = write_outputs(wrap_outcome, str(tmp_path / "fit"))
+    doc = json.loads(open(paths["json"]).read())
+    assert REPORT_KEYS <= set(doc)
+    assert doc["heldout_lights"] == ["ring2"] and "ring2" not in doc["train_lights"]
+    assert doc["per_light"][0]["light"] == "ring2"
+    assert 0.0 < doc["look_score"] <= 1.0
+    assert doc["noise_floor"]["delta_e00_mean"] > 0
+    params = json.loads(open(paths["params"]).read())
+    assert params["format"] == "difftrans-params" and params["model"] == "wrap"
+    assert set(params["params"]) == {"wrap.albedo", "wrap.wrap"}
+    md = open(paths["report"]).read()
+    assert "held-out" in md and "heldout_ring2.png" in md
+    for f in ("heldout_ring2.png", "loss_curve.png", "report.md", "report.json", "params.json"):
+        assert os.path.getsize(tmp_path / "fit" / f) > 0
+
+
+def test_lambert_look_score_is_zero(small_sphere):
+    cfg = FitConfig(spp=32, score_spp=512, steps=60, passes=OPTS)
+    out = fit_scene(small_sphere, "lambert", cfg)
+    from difftrans.fit.report import report_document
+
+    assert report_document(out)["look_score"] == 0.0
+
+
+def test_restarts_reproducible_and_finite(small_sphere):
+    cfg = FitConfig(spp=32, score_spp=512, steps=25, restarts=2, seed=7, passes=OPTS)
+    a = fit_scene(small_sphere, "wrap", cfg).fit
+    b = fit_scene(small_sphere, "wrap", cfg).fit
+    assert a.restarts["count"] == 2
+    np.testing.assert_allclose(a.restarts["heldout_delta_e00"], b.restarts["heldout_delta_e00"], rtol=1e-5)
+    assert all(np.isfinite(a.restarts["final_losses"]))
+    assert np.isfinite(a.restarts["params"]["wrap.wrap"]["std"]).all()
+    c = fit_scene(small_sphere, "wrap", FitConfig(spp=32, score_spp=512, steps=25, restarts=2, seed=8,
+                                                  passes=OPTS)).fit
+    assert not np.allclose(a.restarts["final_losses"], c.restarts["final_losses"])
+
+
+def test_choose_picks_cheapest_within_tolerance():
+    class F:
+        def __init__(self, de, ms, n):
+            self.heldout_mean = {"delta_e00_mean": de}
+            self.forward_ms, self.n_params = ms, n
+
+    fits = [("a", F(10.0, 0.1, 3)), ("b", F(5.0, 0.2, 6)), ("c", F(4.95, 1.0, 30)), ("d", F(4.0, 5.0, 40))]
+    idx, tol, best = choose(fits, floor_de=0.5)
+    assert best == 4.0 and tol == 0.5
+    assert fits[idx][0] == "d"  # 4.95 > 4.0 + 0.5
+    idx, tol, _ = choose(fits, floor_de=1.0)
+    assert fits[idx][0] == "b"  # 5.0 within 4.0 + 1.0, cheaper than c and d
+
+
+def test_image_loss_matches_residuals():
+    rng = np.random.default_rng(0)
+    pred = rng.random((2, 5, 6, 3)).astype(np.float32)
+    tgt = rng.random((2, 5, 6, 3)).astype(np.float32)
+    w = (rng.random((5, 6)) > 0.3).astype(np.float32)
+    for kind in ("log", "srgb", "l2"):
+        r = np.asarray(residuals(pred, tgt, w, kind, 2.0))
+        assert np.isclose(float(image_loss(pred, tgt, w, kind, 2.0)), (r**2).sum() / (w.sum() * 2 * 3), rtol=1e-5)
+    assert float(image_loss(pred, pred, w, "flip", 2.0)) == 0.0
+
+
+# ---- bad input -------------------------------------------------------------------------------
+
+def _spec(**over):
+    spec = {"mesh": {"shape": "sphere", "radius": 5.0, "subdivisions": 3},
+            "material": {"preset": "skin1"},
+            "camera": {"origin": [0, 0, 40], "fov": 30, "resolution": [16, 16]},
+            "light_sets": [{"pattern": "ring", "count": 4, "radius": 40, "intensity": 2000}]}
+    spec.update(over)
+    return spec
+
+
+def test_unknown_model(small_sphere):
+    with pytest.raises(ValueError, match="unknown model 'gauss'"):
+        fit_scene(small_sphere, "gauss", FitConfig(passes=OPTS))
+
+
+def test_steps_zero(small_sphere):
+    with pytest.raises(ValueError, match="steps"):
+        fit_scene(small_sphere, "wrap", FitConfig(steps=0, passes=OPTS))
+
+
+def test_no_heldout_light_left():
+    sc = scene_from_dict(_spec(split={"heldout": []}))
+    with pytest.raises(ValueError, match="no held-out light"):
+        fit_scene(sc, "wrap", FitConfig(spp=4, score_spp=8, passes=OPTS))
+
+
+def test_empty_mask():
+    sc = scene_from_dict(_spec(camera={"origin": [0, 0, 40], "target": [0, 0, 80], "fov": 30,
+                                       "resolution": [16, 16]}))
+    with pytest.raises(ValueError, match="mask"):
+        fit_scene(sc, "wrap", FitConfig(spp=4, score_spp=8, passes=OPTS))
+
+
+def test_black_ground_truth():
+    sc = scene_from_dict(_spec(light_sets=[{"pattern": "ring", "count": 4, "radius": 40, "intensity": 0.0}]))
+    with pytest.raises(ValueError, match="black"):
+        fit_scene(sc, "wrap", FitConfig(spp=4, score_spp=8, passes=OPTS))
+
+
+def test_interrupted_fit_leaves_no_params_json(wrap_outcome, tmp_path, monkeypatch):
+    import difftrans.fit.report as report
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "_markdown", boom)
+    with pytest.raises(KeyboardInterrupt):
+        write_outputs(wrap_outcome, str(tmp_path / "out"))
+    assert not (tmp_path / "out" / "params.json").exists()
+    assert not [f for f in os.listdir(tmp_path / "out") if f.startswith(".tmp-")]
+
+
+def test_cli_fit_and_unknown_model(tmp_path, capsys):
+    from difftrans.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", "skin_sphere", "--model", "nope", "--out", str(tmp_path / "x")])
+    assert exc.value.code == 2
+    assert not (tmp_path / "x" / "params.json").exists()
+    main(["fit", "skin_sphere", "--model", "wrap", "--res", "24", "24", "--spp", "16", "--score-spp", "64",
+          "--steps", "20", "--shadow-res", "64", "--uv-res", "32", "--out", str(tmp_path / "cli")])
+    out = capsys.readouterr().out
+    assert "report:" in out and (tmp_path / "cli" / "params.json").exists()
