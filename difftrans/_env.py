@@ -19,7 +19,7 @@ import warnings
 from functools import lru_cache
 from types import ModuleType
 
-__all__ = ["find_libllvm", "mitsuba", "variant", "LLVM_HELP"]
+__all__ = ["find_libllvm", "mitsuba", "variant", "LLVM_HELP", "enable_jax_compilation_cache"]
 
 MIN_LLVM = 17
 
@@ -118,3 +118,19 @@ def mitsuba() -> ModuleType:
 def variant() -> str:
     """The Mitsuba variant in use (imports Mitsuba on first call)."""
     return mitsuba().variant()
+
+
+def enable_jax_compilation_cache() -> str | None:
+    """Keep JAX's compiled programs on disk (``<cache>/jax``) so that fits of the same model and
+    image size compile once per machine, not once per process. Off with DIFFTRANS_JAX_CACHE=0;
+    an explicit JAX_COMPILATION_CACHE_DIR wins. Returns the folder used (None when off)."""
+    if os.environ.get("DIFFTRANS_JAX_CACHE", "1") == "0":
+        return None
+    import jax
+
+    from .cache import cache_root
+
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(cache_root(), "jax")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return folder

@@ -75,6 +75,35 @@ def gbuffer(scene: Annotated[str, typer.Argument(help="preset name or scene .tom
     typer.echo(f"wrote {len(names)} buffers to {out}: {', '.join(names)}")
 
 
+@app.command()
+def study(out: OutOpt = "out/study",
+          quick: Annotated[bool, typer.Option(help="tiny version (seconds per task)")] = False,
+          scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address (tcp://host:port)")] = None,
+          workers: Annotated[int | None, typer.Option(help="local worker processes (0: in this process)")] = None,
+          only: Annotated[list[str] | None, typer.Option(help="run only these experiments (repeat)")] = None,
+          res: ResOpt = None,
+          score_spp: Annotated[int | None, typer.Option("--score-spp", help="spp of the scoring reference")] = None,
+          material: Annotated[list[str] | None, typer.Option(help="materials (repeat; default: all Jensen presets)")] = None):
+    """Run (or resume) the sweep; write results.csv/.parquet/.json, charts/ and RESULTS.md."""
+    from dataclasses import replace
+
+    from .study import StudyConfig, run_study
+
+    cfg = StudyConfig.quick_config() if quick else StudyConfig()
+    if res:
+        cfg = replace(cfg, res=tuple(res))
+    if score_spp:
+        cfg = replace(cfg, score_spp=score_spp)
+    if material:
+        cfg = replace(cfg, materials=tuple(material))
+    try:
+        info = run_study(out, cfg, workers=workers, scheduler=scheduler, only=only)
+    except ValueError as exc:
+        _fail(exc)
+    typer.echo(f"{info['tasks']} tasks ({info['done']} cached, {info['computed']} computed, "
+               f"{len(info['failed'])} failed)\ntable: {info['table']}\nresults: {info['results_md']}")
+
+
 def _parse_options(items: list[str] | None) -> dict:
     """``key=value`` strings -> dict (values parsed as JSON when possible: 8, true, "x", [1,2])."""
     import json
@@ -164,6 +193,9 @@ def export_cmd(params: Annotated[str, typer.Argument(help="params.json written b
 
 
 def main(argv=None):
+    from ._env import enable_jax_compilation_cache
+
+    enable_jax_compilation_cache()
     try:
         app(args=argv, prog_name="difftrans")
     except SystemExit as exc:

@@ -5,7 +5,8 @@ shaders in a real GL driver.
   the (Model, params) pair (:class:`LoadedParams`);
 * :func:`model_luts` / :func:`write_textures` / :func:`reimport` — every fitted or computed lookup
   table as 16-bit linear PNG + float EXR with a manifest, and back into the JAX model;
-* :func:`shader_source` (with :data:`GLSL` / :data:`HLSL`) — a self-contained shading function
+* :func:`shader_source` (with :data:`GLSL` / :data:`HLSL`, :mod:`~difftrans.export.codegen`,
+  shared blocks in :mod:`~difftrans.export.shader_library`) — a self-contained shading function
   per model, fitted constants inlined; :func:`blur_kernel` / :func:`tap_blur` — texture-space
   diffusion's separable blur;
 * :func:`engine_mapping` — constants with units and engine subsurface-profile settings;
@@ -25,7 +26,14 @@ from .codegen import DIALECTS, GLSL, HLSL, Dialect
 from .engine import engine_mapping
 from .exporter import FORMATS, export, export_command, export_loaded, shader_filename
 from .luts import Axis, Lut, model_luts
-from .params import PARAMS_FORMAT, PARAMS_VERSION, LoadedParams, load_params, params_document_for, parse_params
+from .params import (
+    PARAMS_FORMAT,
+    PARAMS_VERSION,
+    LoadedParams,
+    load_params,
+    params_document_for,
+    parse_params,
+)
 from .shaders import ShaderSource, shader_interface, shader_source
 from .textures import read_png16, read_texture, reimport, write_textures
 

@@ -31,13 +31,21 @@ over the covered pixels (every pixel for fog).
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .blur import jax_light_map, jax_texel_irradiance, tap_blur, tap_blur_error
+from .blur import (
+    blur_kernel,
+    jax_light_map,
+    jax_texel_irradiance,
+    tap_blur,
+    tap_blur_error,
+    texel_source,
+)
 from .exporter import export_loaded, shader_filename
 from .params import LoadedParams
 from .textures import read_png16, read_texture
@@ -114,6 +122,7 @@ def gl_context():
         import moderngl
 
         _CTX = moderngl.create_context(standalone=True, backend="egl", require=330)
+        _CTX.gc_mode = "auto"  # release GL objects with their Python handles
     return _CTX
 
 
@@ -175,6 +184,7 @@ class _Pass:
             u.value = tuple(float(x) for x in arr.reshape(-1))
 
     def bind(self, name: str, tex):
+        self.keep.append(tex)  # the context releases GL objects with their last Python reference
         if not self.has(name):
             return
         tex.use(location=self.unit)
@@ -293,9 +303,9 @@ def gl_tsd_blur(ctx, code: str, term, params, buffers, light, texels_per_mm: flo
 
     Returns:
         {"irradiance": [N, N, 4] pass-1 output, "blurred": [N, N, 3] light map, "texture": the
-        light map as a GL texture (for the screen pass)}.
+        light map as a GL texture (for the screen pass), "kernel": the exported kernel}.
     """
-    from .blur import blur_kernel
+    import moderngl
 
     uv = buffers.uv
     n = int(np.asarray(uv.mask).shape[0])
@@ -326,8 +336,6 @@ def gl_tsd_blur(ctx, code: str, term, params, buffers, light, texels_per_mm: flo
         pv.bind(f"dt_tsd_den{j}", dens[j])
     blurred = pv.run(m, n)[0]
     tex = pv.out_textures[0]
-    import moderngl
-
     tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
     tex.repeat_x = False
     tex.repeat_y = False
@@ -358,8 +366,6 @@ def check_model(lp: LoadedParams, inputs, light_index: int = 0, *, textures: str
         export_loaded(lp, "textures", folder)
         with open(os.path.join(folder, shader_filename(lp.name, "glsl"))) as f:
             code = f.read()
-        import json
-
         with open(os.path.join(folder, "textures.json")) as f:
             manifest = json.load(f)
         tables = {}
@@ -393,8 +399,6 @@ def check_model(lp: LoadedParams, inputs, light_index: int = 0, *, textures: str
             tpm = float(buffers.uv.texel_ref)
             res = gl_tsd_blur(ctx, code, tsd_term, tp, buffers, light, tpm, shadow_tex)
             light_map_tex = res["texture"]
-            from .blur import texel_source
-
             jirr = jax_texel_irradiance(tsd_term, tp, buffers, light)
             rgb, a = texel_source(jirr, np.asarray(buffers.uv.mask), res["kernel"].edge)
             girr = res["irradiance"]

@@ -24,7 +24,13 @@ from typing import Any
 import numpy as np
 
 import difftrans.render  # noqa: F401  (first: difftrans.fit.transforms imports difftrans.render)
-from difftrans.fit.transforms import Bounded, MonotoneDecreasing, MonotoneIncreasing, Positive, Simplex
+from difftrans.fit.transforms import (
+    Bounded,
+    MonotoneDecreasing,
+    MonotoneIncreasing,
+    Positive,
+    Simplex,
+)
 
 PARAMS_FORMAT = "difftrans-params"
 PARAMS_VERSION = 1
@@ -60,6 +66,11 @@ class LoadedParams:
     @property
     def name(self) -> str:
         return self.model.name
+
+    @property
+    def pair(self) -> tuple:
+        """(model, params), ready for ``model(params, buffers, light)``."""
+        return self.model, self.params
 
     def term(self, name: str):
         for t in self.model.terms:
@@ -220,15 +231,17 @@ def params_document_for(model, params: dict, *, eta: float = 1.3, boundary: str 
                         roughness: float = 0.3, scene: str = "", scene_hash: str = "") -> dict:
     """A params document (the ``params.json`` layout) for a model and parameters built in
     memory, e.g. ``model.init(prior)`` perturbed: for tests and for exporting hand-made params."""
-    from difftrans.fit.fitting import flatten_params
-
     def jsonable(d):
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+    # the layout of difftrans.fit.fitting.flatten_params (without importing the fitter)
+    flat = {f"{term}.{k}": np.asarray(v).tolist() for term, p in params.items()
+            for k, v in p._asdict().items()}
 
     return {"format": PARAMS_FORMAT, "version": PARAMS_VERSION, "model": model.name,
             "options": jsonable(model.options),
             "terms": {t.name: jsonable(t.options) for t in model.terms},
-            "params": flatten_params(params), "scene": scene, "scene_hash": scene_hash,
+            "params": flat, "scene": scene, "scene_hash": scene_hash,
             "eta": float(eta), "boundary": {"type": boundary, "eta": None, "roughness": float(roughness)},
             "units": {"length": "mm", "sigma": "1/mm", "variance": "mm^2", "radiance": "linear"},
             "versions": {}}

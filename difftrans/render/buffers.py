@@ -70,11 +70,15 @@ class ViewThickness:
             depth, mm (a camera inside the volume starts at 0).
         opaque_depth: [Hk, Wk] distance to the nearest opaque surface, mm (inf: none).
         valid: [Hk, Wk] float32, 0 where entries and exits did not pair up (open mesh).
+        back_sum / front_sum: [Hk, Wk] Σ back-face and Σ front-face depths (clamped), mm — the two
+            additively blended targets the technique renders; thickness = back_sum − front_sum.
     """
 
     thickness: jax.Array
     opaque_depth: jax.Array
     valid: jax.Array
+    back_sum: jax.Array | None = None
+    front_sum: jax.Array | None = None
 
 
 @pytree_dataclass

@@ -108,13 +108,19 @@ def screen_buffers(rc: RayCaster, supersample: int = 1, curvature: bool = False)
     return {name: a.reshape(shape + a.shape[1:]).astype(np.float32) for name, a in out.items()}
 
 
+def _depth_sums(ts: np.ndarray, enter: np.ndarray, limit: np.ndarray):
+    """(Σ back-face depths, Σ front-face depths) per ray, each clamped to ``limit``: the two
+    additively blended render targets of the volume-fog technique."""
+    tc = np.minimum(ts, limit[:, None])
+    finite = np.isfinite(ts)
+    return (np.where(finite & ~enter, tc, 0.0).sum(1), np.where(finite & enter, tc, 0.0).sum(1))
+
+
 def _segment_lengths(ts: np.ndarray, enter: np.ndarray, limit: np.ndarray, start_inside: np.ndarray):
     """Σ exits − Σ entries with every crossing distance clamped to ``limit``; and a validity flag
     (entries and exits pair up, given whether the ray starts inside)."""
-    tc = np.minimum(ts, limit[:, None])
+    back, front = _depth_sums(ts, enter, limit)
     finite = np.isfinite(ts)
-    back = np.where(finite & ~enter, tc, 0.0).sum(1)
-    front = np.where(finite & enter, tc, 0.0).sum(1)
     n_in = (finite & enter).sum(1)
     n_out = (finite & ~enter).sum(1)
     balance = n_in - n_out + start_inside.astype(int)
@@ -136,6 +142,7 @@ def view_thickness(rc: RayCaster, supersample: int = 1, max_hits: int = 64) -> d
     start_inside = np.full(len(o), camera_inside(scene))
     limit = np.where(np.isfinite(t_op), t_op, np.inf)
     thick, ok = _segment_lengths(ts, enter, limit, start_inside)
+    back, front = _depth_sums(ts, enter, limit)
     # a ray through a vertex or along an edge can slip between triangles (float ray-triangle
     # tests are not watertight) and lose a crossing: retry unpaired rays moved sideways by
     # 1e-4 of the object's size (an open mesh's holes stay unpaired)
@@ -148,13 +155,18 @@ def view_thickness(rc: RayCaster, supersample: int = 1, max_hits: int = 64) -> d
         o2 = o[bad] + side * (1e-4 * (1.0 + radius))
         ts2, enter2 = rc.volume_crossings(o2, d[bad], max_hits=max_hits)
         th2, ok2 = _segment_lengths(ts2, enter2, limit[bad], start_inside[bad])
+        b2, f2 = _depth_sums(ts2, enter2, limit[bad])
         thick[bad] = np.where(ok2, th2, thick[bad])
+        back[bad] = np.where(ok2, b2, back[bad])
+        front[bad] = np.where(ok2, f2, front[bad])
         ok[bad] = ok2
     thick = np.where(ok, np.maximum(thick, 0.0), 0.0)
     shape = (h * k, w * k)
     return {"thickness": thick.reshape(shape).astype(np.float32),
             "opaque_depth": t_op.reshape(shape).astype(np.float32),
-            "valid": ok.reshape(shape).astype(np.float32)}
+            "valid": ok.reshape(shape).astype(np.float32),
+            "back_sum": np.where(ok, back, 0.0).reshape(shape).astype(np.float32),
+            "front_sum": np.where(ok, front, 0.0).reshape(shape).astype(np.float32)}
 
 
 def occluder_sphere(scene: Scene) -> tuple[np.ndarray, float]:

@@ -109,7 +109,7 @@ def build_buffers(scene: Scene, passes, opts: PassOptions = PassOptions()) -> Bu
     vt = None
     if "view_thickness" in passes:
         a = _cached("view_thickness", {"scene": scene.hash(), "k": opts.supersample, "hits": opts.max_hits,
-                                        "rev": 2},  # rev 2: holes invalid, slipped rays retried
+                                        "rev": 3},  # rev 2: holes invalid, slipped rays retried; 3: depth sums
                     lambda: gbuffer.view_thickness(raycaster(scene), opts.supersample, opts.max_hits))
         vt = ViewThickness(**{k: jnp.asarray(v) for k, v in a.items()})
     uv = None

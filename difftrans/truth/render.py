@@ -94,7 +94,8 @@ def render_scene_image(scene: Scene, lights, spp: int, seed: int = 0, *, environ
     acc = np.zeros((h, w, 4), np.float64)
     t0 = time.perf_counter()
     for i, n in enumerate(passes):
-        img = mi.render(mscene, spp=int(n), seed=int(seed) * 1_000_003 + i)
+        # Mitsuba seeds are 32-bit; small seeds keep their historical values
+        img = mi.render(mscene, spp=int(n), seed=(int(seed) * 1_000_003 + i) % 2**32)
         dr.sync_thread()
         acc += np.asarray(img, np.float64) * n
         if progress is not None:

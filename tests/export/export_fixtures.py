@@ -19,7 +19,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ (conftest.tiny)
 
 import jax  # noqa: E402
-
 from conftest import tiny  # noqa: E402
 
 RES = (32, 32)

@@ -16,6 +16,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 import export_fixtures as X  # noqa: E402
+
 from difftrans.export import PARAMS_FORMAT, PARAMS_VERSION, export, load_params  # noqa: E402
 
 
@@ -78,6 +79,11 @@ def test_the_good_document_loads(good_doc, tmp_path):
     from difftrans.fit.report import PARAMS_VERSION as FIT_VERSION
 
     assert (PARAMS_FORMAT, PARAMS_VERSION) == (FIT_FORMAT, FIT_VERSION)  # what `difftrans fit` writes
+    from difftrans.fit.fitting import flatten_params
+
+    assert good_doc["params"] == flatten_params(lp.params)  # the fit's "term.field" layout
+    model, params = lp.pair
+    assert model is lp.model and params is lp.params
 
 
 def test_not_json_and_missing_file(tmp_path):

@@ -14,8 +14,16 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 import export_fixtures as X  # noqa: E402
-from difftrans.export import (export, export_loaded, load_params, model_luts, read_png16,  # noqa: E402
-                              read_texture, reimport)
+
+from difftrans.export import (  # noqa: E402
+    export,
+    export_loaded,
+    load_params,
+    model_luts,
+    read_png16,
+    read_texture,
+    reimport,
+)
 from difftrans.export.textures import PNG16_MAX  # noqa: E402
 
 LABELS = ["lambert", "wrap", "wrap_baked", "depthmap_ramp", "depthmap_exp_fresnel", "fog_ramp",

@@ -16,6 +16,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 import export_fixtures as X  # noqa: E402
+
 from difftrans.export import GLSL, HLSL, export_loaded, shader_source  # noqa: E402
 
 VALIDATOR = shutil.which("glslangValidator") or "/usr/bin/glslangValidator"

@@ -55,8 +55,8 @@ def test_declared_passes_suffice(config, base):
             jax.eval_shape(m, F.params_of(config, seed=1), b0, l0)
 
 
-# one configuration per model (eager evaluation is slow to warm up)
-EAGER = ["lambert", "wrap_energy_shadow", "depthmap_burley_exact", "fog_ramp", "tsd", "combined",
+# one configuration per model (eager evaluation is slow to warm up; combined = tsd + depthmap)
+EAGER = ["lambert", "wrap_energy_shadow", "depthmap_burley_exact", "fog_ramp", "tsd_burley_none",
          "preintegrated_grid"]
 
 
