@@ -16,12 +16,12 @@ __version__ = "0.1.0"
 
 _EXPORTS = {
     "load_scene": "scene", "scene_from_dict": "scene", "Scene": "scene", "SceneError": "scene",
-    "Material": "materials", "preset": "materials",
+    "Material": "materials", "preset": "materials", "preset_names": "materials",
     "render_truth": "truth", "save_truth": "truth",
     "build_inputs": "render", "PassOptions": "render", "make_model": "render",
     "prior_from_scene": "render", "MODEL_NAMES": "render",
     "FitConfig": "fit", "fit_scene": "fit", "write_outputs": "fit",
-    "metrics": None,
+    "metrics": None, "materials": None, "study": None, "export": None,
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

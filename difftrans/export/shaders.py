@@ -142,11 +142,14 @@ class _Builder:
 # ---------------------------------------------------------------------------------------------
 
 
-def _vis(b: _Builder, shadows: bool, bias_name: str) -> str:
+def _vis(b: _Builder, shadows: bool, bias_name: str, front: bool = False) -> str:
+    """The visibility expression; ``front``: only on the side facing the light (``nl > 0``), as
+    the wrapped terms do (:func:`difftrans.render.model.front_visibility`)."""
     if not shadows:
         return "1.0"
     b.needs.add("shadow")
-    return f"dt_shadow_visibility(s.position, s.normal, {bias_name})"
+    vis = f"dt_shadow_visibility(s.position, s.normal, {bias_name})"
+    return f"(nl > 0.0 ? {vis} : 1.0)" if front else vis
 
 
 def _lambert(b: _Builder, t):
@@ -167,7 +170,7 @@ def _wrap(b: _Builder, t):
     o = t.options
     variant = o["variant"]
     b.const("float", _upper(t.name, "bias"), o["bias"], "shadow-map depth bias, mm")
-    vis = _vis(b, o["shadows"], _upper(t.name, "bias"))
+    vis = _vis(b, o["shadows"], _upper(t.name, "bias"), front=True)
     if variant == "baked":
         tn = b.table(b.luts[f"{t.name}.ramp"])
         b.code.append(b.r("""\
@@ -321,7 +324,7 @@ def _preintegrated(b: _Builder, t):
                            "(variances mm^2, per-channel weights; see engine.json)")
     b.const("float", _upper(T, "kappa_max"), o["kappa_max"], "curvature the table spans (0 .. kappa_max), 1/mm")
     b.const("float", _upper(T, "bias"), o["bias"], "shadow-map depth bias, mm")
-    vis = _vis(b, o["shadows"], _upper(T, "bias"))
+    vis = _vis(b, o["shadows"], _upper(T, "bias"), front=True)
     b.code.append(b.r("""\
 $f3 dt_term_${T}(DtSurface s, DtLight L, DtIncident inc) {
     // pre-integrated skin (Penner): D(n.l, kappa) / pi * E * V; concave (kappa < 0) clamps to 0

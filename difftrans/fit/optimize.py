@@ -125,6 +125,42 @@ def adam(objective, u0, data, *, steps: int = 300, lr: float = 0.05, tol: float 
                      compile_s, traces[0], "adam")
 
 
+def _solver_loop(solver, x0, data, value_of, *, steps: int, tol: float, patience: int, desc: str,
+                 name: str, unravel=lambda x: x) -> FitResult:
+    """Step a jaxopt solver one jitted ``update`` at a time, recording ``value_of(x, state)``
+    (the objective at the new iterate) and stopping on convergence."""
+    traces = [0]
+
+    def update(x, state, data):
+        traces[0] += 1
+        return solver.update(x, state, data)
+
+    update = jax.jit(update)
+    state = _strong(solver.init_state(x0, data))
+    x = x0
+    losses = [value_of(x0, None)]
+    t0 = time.perf_counter()
+    compile_s = 0.0
+    converged = False
+    with _progress(steps, desc) as bar:
+        for k in range(steps):
+            x_new, state_new = update(x, state, data)
+            val = value_of(x_new, state_new)
+            if k == 0:
+                compile_s = time.perf_counter() - t0
+            if not np.isfinite(val):
+                break
+            x, state = x_new, state_new
+            losses.append(val)
+            bar.update(1)
+            bar.set_postfix(loss=f"{val:.3e}")
+            if _converged(losses, tol, patience):
+                converged = True
+                break
+    return FitResult(unravel(x), np.asarray(losses), len(losses) - 1, converged,
+                     time.perf_counter() - t0, compile_s, traces[0], name)
+
+
 def lbfgs(objective, u0, data, *, steps: int = 200, tol: float = 1e-6, patience: int = 5,
           desc: str = "fit") -> FitResult:
     """jaxopt L-BFGS (zoom line search), stepped one iteration at a time."""
@@ -132,36 +168,12 @@ def lbfgs(objective, u0, data, *, steps: int = 200, tol: float = 1e-6, patience:
 
     _check_steps(steps)
     solver = jaxopt.LBFGS(fun=objective, maxiter=steps, tol=0.0, maxls=20)
-    traces = [0]
 
-    def update(u, state, data):
-        traces[0] += 1
-        return solver.update(u, state, data)
+    def value_of(u, state):
+        return float(objective(u, data)) if state is None else float(state.value)
 
-    update = jax.jit(update)
-    state = _strong(solver.init_state(u0, data))
-    u = u0
-    losses = [float(objective(u0, data))]
-    t0 = time.perf_counter()
-    compile_s = 0.0
-    converged = False
-    with _progress(steps, desc) as bar:
-        for k in range(steps):
-            u_new, state_new = update(u, state, data)
-            val = float(state_new.value)
-            if k == 0:
-                compile_s = time.perf_counter() - t0
-            if not np.isfinite(val):
-                break
-            u, state = u_new, state_new
-            losses.append(val)
-            bar.update(1)
-            bar.set_postfix(loss=f"{val:.3e}")
-            if _converged(losses, tol, patience):
-                converged = True
-                break
-    return FitResult(u, np.asarray(losses), len(losses) - 1, converged, time.perf_counter() - t0,
-                     compile_s, traces[0], "lbfgs")
+    return _solver_loop(solver, u0, data, value_of, steps=steps, tol=tol, patience=patience,
+                        desc=desc, name="lbfgs")
 
 
 def levenberg_marquardt(residual_fn, u0, data, *, objective=None, steps: int = 50,
@@ -189,36 +201,8 @@ def levenberg_marquardt(residual_fn, u0, data, *, objective=None, steps: int = 5
     # materialize_jac=True leaves it unset in jaxopt 0.8.5)
     solver = jaxopt.LevenbergMarquardt(residual_fun=res_flat, maxiter=steps, tol=0.0, xtol=0.0,
                                        gtol=0.0, materialize_jac=True, solver="cholesky")
-    traces = [0]
-
-    def update(x, state, data):
-        traces[0] += 1
-        return solver.update(x, state, data)
-
-    update = jax.jit(update)
-    state = _strong(solver.init_state(flat0, data))
-    x = flat0
-    losses = [float(obj(flat0, data))]
-    t0 = time.perf_counter()
-    compile_s = 0.0
-    converged = False
-    with _progress(steps, desc) as bar:
-        for k in range(steps):
-            x_new, state_new = update(x, state, data)
-            val = float(obj(x_new, data))
-            if k == 0:
-                compile_s = time.perf_counter() - t0
-            if not np.isfinite(val):
-                break
-            x, state = x_new, state_new
-            losses.append(val)
-            bar.update(1)
-            bar.set_postfix(loss=f"{val:.3e}")
-            if _converged(losses, tol, patience):
-                converged = True
-                break
-    return FitResult(unravel(x), np.asarray(losses), len(losses) - 1, converged,
-                     time.perf_counter() - t0, compile_s, traces[0], "lm")
+    return _solver_loop(solver, flat0, data, lambda x, state: float(obj(x, data)), steps=steps,
+                        tol=tol, patience=patience, desc=desc, name="lm", unravel=unravel)
 
 
 def run_optimizer(name: str, objective, residual_fn, u0, data, *, steps: int, lr: float = 0.05,

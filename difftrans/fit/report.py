@@ -194,6 +194,10 @@ def write_outputs(outcome: FitOutcome, out: str) -> dict[str, str]:
     import matplotlib.pyplot as plt
 
     os.makedirs(out, exist_ok=True)
+    # a reused folder must not keep the held-out panels of an earlier fit's lights
+    for old in os.listdir(out):
+        if old.startswith("heldout_") and old.endswith(".png"):
+            os.unlink(os.path.join(out, old))
     doc = report_document(outcome)
     data, f, lam = outcome.data, outcome.fit, outcome.lambert
     images = []

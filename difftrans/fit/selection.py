@@ -3,7 +3,8 @@
 ``auto`` fits candidates from the cheapest to the richest and keeps the cheapest whose held-out
 error is within a tolerance of the best: tolerance = max(2 % of the best error, the ground-truth
 noise floor) in mean ΔE00 (a difference below the floor cannot be measured). "Cheapest" is the
-measured forward time per frame (ties: fewer parameters). Every candidate is reported: parameter
+candidate order below (passes and parameters grow along it); the report lists each candidate's
+measured time per frame beside it. Every candidate is reported: parameter
 count, render cost, held-out error — the frontier the choice was made on.
 
 Candidates for object scenes: Lambert → wrap → depth-map transmission with ramps of 2, 4, 8, 16, 32
@@ -79,12 +80,15 @@ class Selection:
 
 
 def choose(fits: list[tuple[str, ModelFit]], floor_de: float, rel_tol: float = 0.02):
-    """Index of the cheapest fit within tolerance of the best, and the tolerance used."""
+    """Index of the cheapest fit within tolerance of the best, and the tolerance used.
+
+    ``fits`` are in candidate order, cheapest first; the first within tolerance wins (a fixed
+    order, not the measured milliseconds, whose jitter would otherwise decide between candidates
+    of nearly equal cost)."""
     errors = [f.heldout_mean["delta_e00_mean"] for _, f in fits]
     best = min(errors)
     tol = max(rel_tol * best, floor_de)
-    ok = [i for i, e in enumerate(errors) if e <= best + tol]
-    pick = min(ok, key=lambda i: (fits[i][1].forward_ms, fits[i][1].n_params))
+    pick = next(i for i, e in enumerate(errors) if e <= best + tol)
     return pick, tol, best
 
 

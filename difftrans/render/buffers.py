@@ -96,6 +96,8 @@ class UVMaps:
         stretch: [N, N, 2] texels per mm along u and v.
         texel_ref: [] the median texel density over the charts, texels/mm.
         density_range: [2] the 2nd and 98th percentile of texels_per_mm / texel_ref.
+        groups: [G, N, N] masks partitioning the charts into groups of charts far apart in the
+            atlas (see :func:`difftrans.render.texspace.chart_groups`).
         curvature: [N, N] mean curvature, mm⁻¹ (None unless asked for).
     """
 
@@ -108,6 +110,7 @@ class UVMaps:
     stretch: jax.Array
     texel_ref: jax.Array
     density_range: jax.Array
+    groups: jax.Array | None = None
     curvature: jax.Array | None = None
 
 

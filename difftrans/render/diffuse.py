@@ -7,7 +7,9 @@
   weighted integral over the sphere of directions equals Lambert's for every w)
   ``baked``:  L = (1/π) · E · ramp(n·l), a K-texel RGB ramp over n·l ∈ [−1, 1] (the "bake the
   function into a texture" variant; albedo folded in, non-decreasing in n·l).
-  w = 0 is exactly Lambert; w = 1 lights the whole sphere.
+  w = 0 is exactly Lambert; w = 1 lights the whole sphere. With ``shadows`` the shadow map
+  attenuates only the side facing the light (n·l > 0): the wrapped zone past the terminator is
+  what the trick adds, and a shadow map would report it as self-occluded.
 
 Conventions: albedo and wrap in [0, 1] per RGB channel; E in W/mm²; output [Hk, Wk, 3] radiance.
 """
@@ -21,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..fit.transforms import MonotoneIncreasing, Unit
-from .model import SHADOW_BIAS, Prior, Term, screen_visibility
+from .model import SHADOW_BIAS, Prior, Term, front_visibility, screen_visibility
 from .ramps import ramp_lookup, ramp_positions
 
 __all__ = ["AlbedoParams", "WrapParams", "RampParams", "lambert_term", "wrap_term",
@@ -74,7 +76,7 @@ def lambert_term(shadows: bool = True, bias: float = SHADOW_BIAS, name: str = "l
                 options={"shadows": shadows, "bias": bias})
 
 
-def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = False,
+def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
               bias: float = SHADOW_BIAS, name: str = "wrap") -> Term:
     """Wrap lighting with a per-channel wrap (``wrap``/``energy``) or a baked RGB ramp (``baked``)."""
     if variant not in WRAP_VARIANTS:
@@ -90,7 +92,7 @@ def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = False,
             return RampParams(jnp.maximum(f, 1e-3))
 
         def render(p: RampParams, buffers, light, sh, aux=None):
-            vis = screen_visibility(buffers, light, bias) if shadows else 1.0
+            vis = front_visibility(buffers, light, bias, sh.n_dot_l) if shadows else 1.0
             f = ramp_lookup(p.ramp, sh.n_dot_l[..., 0], -1.0, 1.0)
             return sh.mask * f / jnp.pi * sh.irradiance * vis
 
@@ -100,7 +102,7 @@ def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = False,
                              "bias": bias})
 
     def render(p: WrapParams, buffers, light, sh, aux=None):
-        vis = screen_visibility(buffers, light, bias) if shadows else 1.0
+        vis = front_visibility(buffers, light, bias, sh.n_dot_l) if shadows else 1.0
         f = wrap_function(sh.n_dot_l, p.wrap, variant)
         return sh.mask * (p.albedo / jnp.pi) * sh.irradiance * f * vis
 

@@ -14,6 +14,12 @@ nothing wraps around.
   H = ¼[1/√(1 + (2πρd)²) + 3/√(1 + (6πρd)²)] (the Hankel transform of e^{−ar}/r is
   2π/√(a² + (2πρ)²)).
 
+Texture-space Gaussian blurs use the spectrum of the Gaussian *sampled at the texel centres*
+(the FFT of its normalised samples): the taps are its own positive samples, so sub-texel widths do
+not ring (the bare continuous spectrum cut at Nyquist has negative lobes, ~1.5 % of an impulse at
+σ = 0.4 texel). Burley's kernel is infinite at r = 0, so it has no point samples; it uses its
+continuous spectrum, which rings a little when d is below about a texel.
+
 Conventions: widths in the unit of the grid they act on (texels inside :func:`fft_blur`; the models
 convert mm with the texel density); images ``[N, N, C]``, one kernel per channel.
 """
@@ -26,6 +32,8 @@ from .numerics import safe_div
 
 __all__ = ["gaussian_response", "gaussians_response", "burley_response", "gaussian_profile",
            "gaussians_profile", "burley_profile", "burley_cdf", "fft_blur", "frequency_grid",
+           "frequency_axes", "sampled_gaussian_response", "sampled_gaussians_response",
+           "bessel_k0", "burley_line_profile", "gaussians_line_profile",
            "DEON_SKIN_VARIANCES", "DEON_SKIN_WEIGHTS"]
 
 #: d'Eon & Luebke's six-Gaussian skin fit: variances in mm² and RGB weights (GPU Gems 3, ch. 14).
@@ -76,6 +84,75 @@ def burley_profile(d, r):
 def burley_cdf(d, r):
     """Fraction of the profile's energy within radius r: 1 − ¼e^{−r/d} − ¾e^{−r/3d}."""
     return 1.0 - 0.25 * jnp.exp(-r / d) - 0.75 * jnp.exp(-r / (3.0 * d))
+
+
+def frequency_axes(n: int, m: int | None = None):
+    """(fy [2n, 1], fx [1, m+1]) frequencies (cycles per texel) of the padded rfft2 grid."""
+    m = n if m is None else m
+    return jnp.fft.fftfreq(2 * n)[:, None], jnp.fft.rfftfreq(2 * m)[None, :]
+
+
+def _sampled_gauss_1d(sigma, length: int):
+    """Real spectrum [length, ...] of a 1D Gaussian sampled at integer offsets on a periodic grid
+    of ``length`` texels, taps normalised to sum 1 (``sigma`` [...] texels). The taps are the
+    Gaussian's own positive samples, so the blur never rings; σ → 0 is exactly the identity."""
+    k = jnp.arange(length, dtype=jnp.float32)
+    dist = jnp.minimum(k, length - k)
+    taps = jnp.exp(-(dist[:, None] ** 2) / (2.0 * jnp.reshape(sigma, (1, -1)) ** 2 + 1e-12))
+    taps = taps / jnp.sum(taps, axis=0, keepdims=True)
+    spec = jnp.real(jnp.fft.fft(taps, axis=0))  # symmetric taps: a real spectrum
+    return spec.reshape((length,) + jnp.shape(sigma))
+
+
+def sampled_gaussian_response(sigma, fy, fx):
+    """[2N, M+1, C] spectrum of per-channel sampled Gaussians (σ [C] in texels) on the padded
+    rfft2 grid whose frequencies are ``fy`` [2N, 1], ``fx`` [1, M+1]."""
+    ny, nx = fy.shape[0], 2 * (fx.shape[1] - 1)
+    hy = _sampled_gauss_1d(sigma, ny)  # [2N, C]
+    hx = _sampled_gauss_1d(sigma, nx)[: fx.shape[1]]  # [M+1, C]
+    return hy[:, None, :] * hx[None, :, :]
+
+
+def sampled_gaussians_response(variances, weights, fy, fx):
+    """[2N, M+1, C] spectrum of Σᵢ wᵢ (sampled Gaussian of variance vᵢ), v [n] texels², w [n, C]."""
+    sd = jnp.sqrt(jnp.maximum(jnp.asarray(variances), 0.0))
+    ny, nx = fy.shape[0], 2 * (fx.shape[1] - 1)
+    hy = _sampled_gauss_1d(sd, ny)  # [2N, n]
+    hx = _sampled_gauss_1d(sd, nx)[: fx.shape[1]]  # [M+1, n]
+    return jnp.einsum("yn,xn,nc->yxc", hy, hx, weights)
+
+
+def bessel_k0(x):
+    """Modified Bessel function K0(x) for x > 0 (Abramowitz & Stegun 9.8.5–9.8.6, |ε| < 2e-7);
+    K0 has a log singularity at 0, which the caller's quadrature must avoid."""
+    from jax.scipy.special import i0
+
+    x = jnp.asarray(x)
+    small = x <= 2.0
+    xs = jnp.where(small, jnp.maximum(x, 1e-30), 2.0)
+    t2 = (xs / 2.0) ** 2
+    k_small = (-jnp.log(xs / 2.0) * i0(xs) - 0.57721566 + t2 * (0.42278420 + t2 * (0.23069756 + t2 * (
+        0.03488590 + t2 * (0.00262698 + t2 * (0.00010750 + t2 * 0.00000740))))))
+    xl = jnp.where(small, 2.0, x)
+    u = 2.0 / xl
+    k_large = jnp.exp(-xl) / jnp.sqrt(xl) * (1.25331414 + u * (-0.07832358 + u * (0.02189568 + u * (
+        -0.01062446 + u * (0.00587872 + u * (-0.00251540 + u * 0.00053208))))))
+    return jnp.where(small, k_small, k_large)
+
+
+def burley_line_profile(d, s):
+    """The Burley profile integrated across a line: P(s) = ∫ R(√(s² + y²)) dy
+    = [K0(s/d) + K0(s/3d)]/(4πd), which integrates to 1 over s ∈ ℝ (finite except a log at 0)."""
+    return (bessel_k0(s / d) + bessel_k0(s / (3.0 * d))) / (4.0 * jnp.pi * d)
+
+
+def gaussians_line_profile(variances, weights, s):
+    """Σ wᵢ exp(−s²/2vᵢ)/√(2πvᵢ): a sum of Gaussians integrated across a line; s [...] -> [..., C]."""
+    v = jnp.asarray(variances)
+    if v.ndim == 1:
+        v = v[:, None]
+    g = jnp.exp(-(s[..., None, None] ** 2) / (2.0 * v)) / jnp.sqrt(2.0 * jnp.pi * v)
+    return jnp.sum(weights * g, axis=-2)
 
 
 def frequency_grid(n: int, m: int | None = None):

@@ -43,13 +43,11 @@ class Prior:
         material: the scene's medium.
         radius: bounding-sphere radius of the object, mm.
         thickness_scale: the thickness a ramp spans (0 … thickness_scale), mm.
-        shadow_bias: shadow-map depth bias, mm.
     """
 
     material: Material
     radius: float = 10.0
     thickness_scale: float = 20.0
-    shadow_bias: float = 0.1
 
     @property
     def burley_d(self) -> np.ndarray:
@@ -62,8 +60,7 @@ class Prior:
 
 def prior_from_scene(scene) -> Prior:
     _, r = scene.mesh.bounding_sphere
-    return Prior(material=scene.material, radius=float(r), thickness_scale=float(2.0 * r),
-                 shadow_bias=float(0.01 * r))
+    return Prior(material=scene.material, radius=float(r), thickness_scale=float(2.0 * r))
 
 
 class Shading(NamedTuple):
@@ -86,6 +83,16 @@ def shade_inputs(buffers: Buffers, light: LightInput) -> Shading:
     s = buffers.screen
     wi, e, _ = incident(light.light, s.position)
     return Shading(mask=s.mask[..., None], wi=wi, irradiance=e, n_dot_l=dot(s.normal, wi))
+
+
+def front_visibility(buffers: Buffers, light: LightInput, bias: float, n_dot_l):
+    """[Hk, Wk, 1] shadow-map visibility applied only where the surface faces the light (n·l > 0).
+
+    Wrapped lighting (wrap, pre-integrated tables) deliberately lights points past the terminator,
+    which a shadow map reports as self-occluded; games therefore let the shadow attenuate only
+    the lit side. Occlusion by other geometry of the lit side (a torus's far ring, a solid) stays.
+    """
+    return jnp.where(n_dot_l > 0, screen_visibility(buffers, light, bias), 1.0)
 
 
 def screen_visibility(buffers: Buffers, light: LightInput, bias: float):

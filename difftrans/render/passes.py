@@ -114,7 +114,8 @@ def build_buffers(scene: Scene, passes, opts: PassOptions = PassOptions()) -> Bu
         vt = ViewThickness(**{k: jnp.asarray(v) for k, v in a.items()})
     uv = None
     if "uv" in passes:
-        a = _cached("uv", {"mesh": scene.mesh.hash(), "res": opts.uv_resolution, "curv": curv},
+        a = _cached("uv", {"mesh": scene.mesh.hash(), "res": opts.uv_resolution, "curv": curv,
+                           "rev": 2},  # rev 2: chart groups
                     lambda: texspace.uv_maps(scene.mesh, opts.uv_resolution, curv))
         uv = UVMaps(**{k: jnp.asarray(v) for k, v in a.items()})
     spec = scene.boundary.type == "rough_dielectric"

@@ -5,7 +5,11 @@ over (n·l, curvature κ):
 
     D(θ, r) = ∫ max(cos(θ + x), 0) R(2r sin(x/2)) dx / ∫ R(2r sin(x/2)) dx,  x ∈ (−π, π],
 
-and shading reads L = (albedo/π) · E · D(n·l, κ) per channel. The table is either computed from a
+and shading reads L = (albedo/π) · E · D(n·l, κ) per channel. R here is the 2D radial profile
+*integrated across the ring's line* (a curved cylinder's irradiance does not vary along its
+axis): for Gaussians that is a 1D Gaussian of the same variance, for Burley
+[K0(s/d) + K0(s/3d)]/(4πd). The bare 2D Burley profile (∝ 1/r) would make the ring integral
+diverge logarithmically, so the table would depend on the quadrature instead of d. The table is either computed from a
 profile whose parameters are fitted (``lut = "profile"``: Burley d_rgb, or N Gaussians), in JAX so
 its gradient flows, or fitted directly as a small grid (``lut = "grid"``). Flat regions (κ → 0)
 reduce to Lambert; concave regions (κ < 0) clamp to κ = 0.
@@ -26,8 +30,8 @@ import numpy as np
 
 from ..fit.transforms import Positive, Simplex, Unit
 from .diffuse import _albedo_guess
-from .kernels import burley_profile, gaussians_profile
-from .model import SHADOW_BIAS, Prior, Term, screen_visibility
+from .kernels import burley_line_profile, gaussians_line_profile
+from .model import SHADOW_BIAS, Prior, Term, front_visibility
 from .ramps import lut2d_lookup
 
 __all__ = ["BurleyProfileLUT", "GaussiansProfileLUT", "GridLUT", "preintegrated_term",
@@ -52,7 +56,7 @@ class GridLUT(NamedTuple):
 
 
 def penner_lut(profile_fn, width, n_nl: int = 32, n_k: int = 16, kappa_max: float = 0.5,
-               quad: int = 96):
+               quad: int = 256):
     """The pre-integrated table [n_nl, n_k, 3] for a radial profile.
 
     Args:
@@ -81,8 +85,8 @@ def _guess(prior: Prior, lut: str, kernel: str, n_gauss: int, grid, kappa_max: f
     albedo = _albedo_guess(prior)
     d = np.maximum(np.asarray(prior.burley_d, float), 0.01)
     if lut == "grid":
-        table = penner_lut(lambda rr: burley_profile(jnp.asarray(d, jnp.float32), rr[..., None]),
-                           float(d.max()), grid[0], grid[1], kappa_max)
+        table = penner_lut(lambda rr: burley_line_profile(jnp.asarray(d, jnp.float32), rr[..., None]),
+                           3.0 * float(d.max()), grid[0], grid[1], kappa_max)
         return GridLUT(jnp.maximum(table * albedo, 1e-4))
     if kernel == "burley":
         return BurleyProfileLUT(albedo, jnp.asarray(d, jnp.float32))
@@ -93,7 +97,7 @@ def _guess(prior: Prior, lut: str, kernel: str, n_gauss: int, grid, kappa_max: f
 
 def preintegrated_term(lut: str = "profile", kernel: str = "burley", n_gauss: int = 2,
                        grid: tuple[int, int] = (8, 4), table_size: tuple[int, int] = (32, 16),
-                       kappa_max: float = 0.5, shadows: bool = False, bias: float = SHADOW_BIAS,
+                       kappa_max: float = 0.5, shadows: bool = True, bias: float = SHADOW_BIAS,
                        name: str = "preintegrated") -> Term:
     """Penner's pre-integrated diffuse term (profile-computed or directly fitted table)."""
     if lut not in LUT_KINDS:
@@ -111,10 +115,11 @@ def preintegrated_term(lut: str = "profile", kernel: str = "burley", n_gauss: in
         if lut == "grid":
             return p.table
         if kernel == "burley":
-            tab = penner_lut(lambda rr: burley_profile(p.d, rr[..., None]), jnp.max(p.d),
+            # the slow component decays as e^(−s/3d): its scale 3d sets the integration range
+            tab = penner_lut(lambda rr: burley_line_profile(p.d, rr[..., None]), 3.0 * jnp.max(p.d),
                              table_size[0], table_size[1], kappa_max)
         else:
-            tab = penner_lut(lambda rr: gaussians_profile(p.variances, p.weights, rr),
+            tab = penner_lut(lambda rr: gaussians_line_profile(p.variances, p.weights, rr),
                              jnp.sqrt(jnp.max(p.variances)), table_size[0], table_size[1], kappa_max)
         return tab * p.albedo
 
@@ -122,7 +127,7 @@ def preintegrated_term(lut: str = "profile", kernel: str = "burley", n_gauss: in
         tab = table_of(p) if aux is None else aux
         kappa = jnp.clip(buffers.screen.curvature, 0.0, kappa_max)
         d = lut2d_lookup(tab, sh.n_dot_l[..., 0], kappa, (-1.0, 1.0), (0.0, kappa_max))
-        vis = screen_visibility(buffers, light, bias) if shadows else 1.0
+        vis = front_visibility(buffers, light, bias, sh.n_dot_l) if shadows else 1.0
         return sh.mask * d / jnp.pi * sh.irradiance * vis
 
     passes = {"curvature"} | ({"shadow_map"} if shadows else set())

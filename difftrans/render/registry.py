@@ -7,6 +7,7 @@ name            terms                                            options (defaul
 ``wrap``        wrap lighting, per-channel w                     variant: wrap|energy|baked (wrap),
                                                                  ramp_size (16), shadows (False)
 ``depthmap``    front diffuse + depth-map transmission           front: lambert|wrap (wrap),
+                                                                 shadows (True, the front term),
                                                                  profile: ramp|exp|burley (ramp),
                                                                  ramp_size (8), fresnel (False),
                                                                  bias, filtering, thickness: map|
@@ -16,7 +17,8 @@ name            terms                                            options (defaul
 ``tsd``         texture-space diffusion                          kernel: gauss|gaussians|burley
                                                                  (gauss), n_gauss (2), mix (True),
                                                                  stretch (True), edge: dilate|
-                                                                 normalize|none, shadows (True)
+                                                                 chart|normalize|none, shadows
+                                                                 (True), levels (3)
 ``combined``    texture-space diffusion + transmission           the tsd and depthmap options
 ``preintegrated`` Penner pre-integrated LUT                      lut: profile|grid, kernel:
                                                                  burley|gaussians, grid (8, 4),
@@ -62,7 +64,7 @@ def model_options(name: str) -> set[str]:
     return {
         "lambert": {"shadows", "bias"},
         "wrap": {"variant", "ramp_size", "shadows", "bias"},
-        "depthmap": {"front", "wrap_variant"} | _TRANS_OPTS,
+        "depthmap": {"front", "wrap_variant", "shadows"} | _TRANS_OPTS,
         "fog": {"form", "ramp_size", "t_max"},
         "tsd": _TSD_OPTS,
         "combined": _TSD_OPTS | _TRANS_OPTS | {"trans_bias"},
@@ -90,10 +92,11 @@ def make_model(name: str, prior: Prior | None = None, **options) -> Model:
         terms = (wrap_term(**options),)
     elif name == "depthmap":
         front = options.get("front", "wrap")
+        shadows = options.get("shadows", True)
         if front == "lambert":
-            diffuse = lambert_term(shadows=False)
+            diffuse = lambert_term(shadows=shadows)
         elif front == "wrap":
-            diffuse = wrap_term(variant=options.get("wrap_variant", "wrap"))
+            diffuse = wrap_term(variant=options.get("wrap_variant", "wrap"), shadows=shadows)
         else:
             raise ValueError(f"front: use 'lambert' or 'wrap', got {front!r}.")
         trans = transmission_term(**(_pick(transmission_term, options, _TRANS_OPTS) | {"t_max": t_max}))

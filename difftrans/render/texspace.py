@@ -18,7 +18,7 @@ from scipy import ndimage
 from ..meshes import MeshData
 from .gbuffer import vertex_curvature
 
-__all__ = ["uv_maps", "rasterize_uv", "face_texel_density"]
+__all__ = ["uv_maps", "rasterize_uv", "face_texel_density", "chart_groups"]
 
 
 def face_texel_density(mesh: MeshData, resolution: int) -> tuple[np.ndarray, np.ndarray]:
@@ -83,6 +83,33 @@ def rasterize_uv(mesh: MeshData, resolution: int) -> tuple[np.ndarray, np.ndarra
     return face, bary, face >= 0
 
 
+def chart_groups(chart: np.ndarray, margin: int) -> np.ndarray:
+    """Partition the charts into groups whose members lie more than ``margin`` texels apart
+    (greedy colouring of the graph "bounding boxes grown by margin overlap"), as [G, N, N]
+    float32 masks. Blurring one group at a time never mixes two charts that are neighbours in the
+    atlas but not on the surface (texture-space diffusion's ``edge = "chart"``)."""
+    ids = [int(c) for c in np.unique(chart) if c >= 0]
+    boxes = {}
+    for c in ids:
+        rows, cols = np.nonzero(chart == c)
+        boxes[c] = (rows.min() - margin, rows.max() + margin, cols.min() - margin, cols.max() + margin)
+
+    def near(a, b):
+        ra, rb = boxes[a], boxes[b]
+        return not (ra[1] < rb[0] or rb[1] < ra[0] or ra[3] < rb[2] or rb[3] < ra[2])
+
+    order = sorted(ids, key=lambda c: -int((chart == c).sum()))
+    colour: dict[int, int] = {}
+    for c in order:
+        used = {colour[d] for d in colour if near(c, d)}
+        colour[c] = next(g for g in range(len(ids) + 1) if g not in used)
+    n_groups = max(colour.values()) + 1 if colour else 1
+    groups = np.zeros((n_groups,) + chart.shape, np.float32)
+    for c, g in colour.items():
+        groups[g][chart == c] = 1.0
+    return groups
+
+
 def uv_maps(mesh: MeshData, resolution: int = 256, curvature: bool = False) -> dict[str, np.ndarray]:
     """The arrays of a :class:`~difftrans.render.buffers.UVMaps` at ``resolution``² texels.
 
@@ -127,6 +154,7 @@ def uv_maps(mesh: MeshData, resolution: int = 256, curvature: bool = False) -> d
     ref = float(np.median(inside_tpm))
     out["texel_ref"] = np.asarray(ref)
     out["density_range"] = np.quantile(inside_tpm / ref, [0.02, 0.98])
+    out["groups"] = chart_groups(out["chart"], max(4, n // 6))
     if curvature:
         out["curvature"] = interp(vertex_curvature(mesh))[dil].reshape(n, n)
     return {k: (v.astype(np.float32) if v.dtype.kind == "f" else v) for k, v in out.items()}

@@ -13,9 +13,13 @@ seed), ``gaussians`` (N Gaussians with shared variances and per-channel weights 
 d'Eon & Luebke), ``burley`` (normalised diffusion, d_rgb mm). Blurs are FFTs with the kernel's
 analytic frequency response, so a width → 0 is the identity and gradients are exact.
 
-Edges (``edge``): ``dilate`` reads the nearest chart texel in the gutter; ``normalize`` blurs
-E·mask and divides by the blurred mask (normalised convolution, no gutter needed); ``none`` lets
-black in (the naive version, for the study). ``stretch = True`` corrects for UV stretch: the blur
+Edges (``edge``): ``dilate`` (default) reads the nearest chart texel in the gutter (the classic game
+set-up; kernels wider than the gutter then pull in the light of charts that are neighbours in the
+atlas but not on the surface); ``chart`` blurs each group of charts that lie far apart in the atlas
+as a normalised convolution of its own texels, so no light leaks between charts (light does not
+cross UV seams either) — about G times the cost for G groups; ``normalize`` blurs E·mask and
+divides by the blurred mask; ``none`` lets black in (the naive version, for the study).
+``stretch = True`` corrects for UV stretch: the blur
 is computed at a few widths spanning the atlas's range of texel densities and each texel
 interpolates (in log width) the one matching its own density; ``False`` uses the median density
 everywhere. Anisotropic stretch is not corrected (isotropic density only).
@@ -43,7 +47,7 @@ __all__ = ["GaussTSD", "GaussiansTSD", "BurleyTSD", "tsd_term", "texel_irradianc
            "prepare_blur", "blur_texture", "KERNELS", "EDGES"]
 
 KERNELS = ("gauss", "gaussians", "burley")
-EDGES = ("dilate", "normalize", "none")
+EDGES = ("chart", "dilate", "normalize", "none")
 
 
 class GaussTSD(NamedTuple):
@@ -75,13 +79,14 @@ def texel_irradiance(uv, light, shadows: bool, bias: float):
     return irr
 
 
-def _response(params, kernel: str, scale, rho):
-    """Per-channel frequency response [2N, N+1, 3] for a texel density ``scale`` (texels/mm)."""
+def _response(params, kernel: str, scale, fy, fx):
+    """Per-channel frequency response [2N, N+1, 3] of the kernel sampled at texel centres, for a
+    texel density ``scale`` (texels/mm)."""
     if kernel == "gauss":
-        return kernels.gaussian_response(params.sigma * scale, rho[..., None])
+        return kernels.sampled_gaussian_response(params.sigma * scale, fy, fx)
     if kernel == "gaussians":
-        return kernels.gaussians_response(params.variances * scale**2, params.weights, rho)
-    return kernels.burley_response(params.d * scale, rho[..., None])
+        return kernels.sampled_gaussians_response(params.variances * scale**2, params.weights, fy, fx)
+    return kernels.burley_response(params.d * scale, jnp.sqrt(fy**2 + fx**2)[..., None])
 
 
 def _scales(uv, stretch: bool, levels: int):
@@ -97,36 +102,66 @@ def _scales(uv, stretch: bool, levels: int):
     return ref * jnp.exp(logs), hat
 
 
+def _weights(uv, edge: str):
+    """[G, N, N, 1] normalisation weights: one group of all texels (dilate, none), the chart mask
+    (normalize), or one mask per group of far-apart charts (chart)."""
+    if edge == "chart":
+        if uv.groups is None:
+            raise ValueError("edge = 'chart' needs the chart groups of the uv pass (rebuild it).")
+        return uv.groups[..., None]
+    if edge == "normalize":
+        return uv.mask[None, ..., None]
+    return jnp.ones((1,) + uv.mask.shape + (1,), jnp.float32)
+
+
 def prepare_blur(params, kernel: str, uv, *, stretch: bool = True, edge: str = "dilate",
-                 levels: int = 4) -> dict:
-    """The light-independent part of the blur: kernel spectra per density level, the blurred
-    normalisation weights and each texel's level weights."""
+                 levels: int = 3) -> dict:
+    """The light-independent part of the blur: kernel spectra per density level [M, 2N, N+1, 3],
+    the blurred normalisation weights [M, G, N, N, 3] and each texel's level weights [M, N, N]."""
     if edge not in EDGES:
         raise ValueError(f"edge: use one of {EDGES}, got {edge!r}.")
     n = uv.mask.shape[0]
-    rho = kernels.frequency_grid(n)
+    fy, fx = kernels.frequency_axes(n)
     scales, hat = _scales(uv, stretch, levels)
-    resp = jax.vmap(lambda sc: _response(params, kernel, sc, rho))(scales)  # [M, 2N, N+1, 3]
-    mask = uv.mask[..., None]
-    weight = mask if edge == "normalize" else jnp.ones_like(mask)
+    resp = jax.vmap(lambda sc: _response(params, kernel, sc, fy, fx))(scales)  # [M, 2N, N+1, 3]
+    weight = _weights(uv, edge)
     # the blurred weight also undoes the zero padding at the atlas border
-    den = jax.vmap(lambda h: kernels.fft_blur(weight, h))(resp)  # [M, N, N, 3]
+    den = jax.vmap(lambda h: jax.vmap(lambda w: kernels.fft_blur(w, h))(weight))(resp)
     return {"response": resp, "den": den, "hat": hat}
 
 
 def blur_texture(image, uv, prep: dict, edge: str = "dilate"):
-    """Blur a texture-space image [N, N, 3] with prepared kernels (see :func:`prepare_blur`)."""
+    """Blur a texture-space image [N, N, 3] with prepared kernels (see :func:`prepare_blur`).
+
+    ``chart``: each group of far-apart charts is blurred as a normalised convolution of its own
+    texels (no light leaks between charts that only touch in the atlas) and the result is dilated
+    into the gutter for the bilinear lookup; ``dilate``: the image is dilated into the gutter
+    first; ``normalize``: one normalised convolution over all chart texels; ``none``: black gutter.
+    """
     n, m = image.shape[0], image.shape[1]
     if edge == "dilate":
-        src = image.reshape(-1, image.shape[-1])[uv.dilate.reshape(-1)].reshape(image.shape)
+        src = image.reshape(-1, image.shape[-1])[uv.dilate.reshape(-1)].reshape(image.shape)[None]
+    elif edge == "chart":
+        src = image[None] * uv.groups[..., None]  # [G, N, N, 3]
     else:
-        src = image * uv.mask[..., None]
-    spec = jnp.fft.rfft2(src, s=(2 * n, 2 * m), axes=(0, 1))
-    out = jax.vmap(lambda h: jnp.fft.irfft2(spec * h, s=(2 * n, 2 * m), axes=(0, 1))[:n, :m])(prep["response"])
-    # the weight is a blurred [0, 1] mask: below 1e-4 no chart texel is within reach, and the
-    # float32 FFT round-off (~1e-7) would make num/den garbage there (normalize, narrow kernels)
-    out = safe_div(out, prep["den"], 1e-4)
-    return jnp.sum(out * prep["hat"][..., None], axis=0)
+        src = (image * uv.mask[..., None])[None]
+    spec = jnp.fft.rfft2(src, s=(2 * n, 2 * m), axes=(1, 2))  # [G, 2N, M+1, 3]
+
+    def level(h, den):
+        out = jnp.fft.irfft2(spec * h, s=(2 * n, 2 * m), axes=(1, 2))[:, :n, :m]
+        # den is a blurred [0, 1] mask: below 1e-4 no texel of the group is within reach, and
+        # float32 FFT round-off (~1e-7) would make num/den garbage there
+        return safe_div(out, den, 1e-4)  # [G, N, N, 3]
+
+    out = jax.vmap(level)(prep["response"], prep["den"])  # [M, G, N, N, 3]
+    if edge == "chart":
+        out = jnp.sum(out * uv.groups[None, ..., None], axis=1)
+    else:
+        out = out[:, 0]
+    out = jnp.sum(out * prep["hat"][..., None], axis=0)
+    if edge == "chart":  # gutter texels read their nearest chart texel (for bilinear lookups)
+        out = out.reshape(-1, out.shape[-1])[uv.dilate.reshape(-1)].reshape(out.shape)
+    return out
 
 
 def _guess(prior: Prior, kernel: str, n_gauss: int):
@@ -145,7 +180,7 @@ def _guess(prior: Prior, kernel: str, n_gauss: int):
 
 def tsd_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stretch: bool = True,
              edge: str = "dilate", shadows: bool = True, bias: float = SHADOW_BIAS,
-             levels: int = 4, name: str = "tsd") -> Term:
+             levels: int = 3, name: str = "tsd") -> Term:
     """The texture-space diffusion term (see the module docstring for the options)."""
     if kernel not in KERNELS:
         raise ValueError(f"tsd kernel: use one of {KERNELS}, got {kernel!r}.")

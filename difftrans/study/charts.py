@@ -49,6 +49,21 @@ def _rows(table, experiment):
     return table[table["experiment"] == experiment]
 
 
+def _chart(experiment: str, title: str):
+    """Decorator: call ``fn(rows, plt, path)`` with the experiment's rows, or write the "no rows"
+    placeholder chart when the sweep has none."""
+    def wrap(fn):
+        def run(table, path):
+            d = _rows(table, experiment)
+            if d is None or d.empty:
+                return _empty(path, title)
+            return fn(d, _plt(), path)
+        run.__name__ = fn.__name__
+        run.__doc__ = fn.__doc__
+        return run
+    return wrap
+
+
 def pareto_front(x, y) -> np.ndarray:
     """Indices of the points not dominated in (lower x, lower y), sorted by x."""
     x, y = np.asarray(x, float), np.asarray(y, float)
@@ -62,7 +77,8 @@ def pareto_front(x, y) -> np.ndarray:
 
 
 def equal_error_spp(model_error: float, spp, errors) -> float:
-    """The (log-interpolated) Mitsuba spp whose error equals ``model_error`` (nan outside)."""
+    """The (log-interpolated) Mitsuba spp whose error equals ``model_error``; nan when the error
+    lies outside the range Mitsuba's measured spp cover (the reports then print a bound)."""
     spp, errors = np.asarray(spp, float), np.asarray(errors, float)
     order = np.argsort(spp)
     spp, errors = spp[order], errors[order]
@@ -71,16 +87,11 @@ def equal_error_spp(model_error: float, spp, errors) -> float:
         if (e0 - model_error) * (e1 - model_error) <= 0 and e0 != e1:
             t = (e0 - model_error) / (e0 - e1)
             return float(np.exp(np.log(spp[i]) + t * (np.log(spp[i + 1]) - np.log(spp[i]))))
-    if model_error >= errors.max():
-        return float(spp[np.argmax(errors)]) if errors[0] <= model_error else float("nan")
     return float("nan")
 
 
-def claim_chart(table, path):
-    d = _rows(table, "claim")
-    if d is None or d.empty:
-        return _empty(path, "look score per model")
-    plt = _plt()
+@_chart("claim", "look score per model")
+def claim_chart(d, plt, path):
     d = d[d["model"] != "auto"]
     models = list(dict.fromkeys(d["model"]))
     fig, ax = plt.subplots(figsize=(max(6, 0.7 * len(models) + 2), 4))
@@ -135,11 +146,8 @@ def speed_chart(table, path):
     return _save(fig, path)
 
 
-def thickness_chart(table, path):
-    d = _rows(table, "thickness")
-    if d is None or d.empty:
-        return _empty(path, "depth-map thickness error")
-    plt = _plt()
+@_chart("thickness", "depth-map thickness error")
+def thickness_chart(d, plt, path):
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     g = d.groupby(["scene", "shadow_res"], as_index=False)[["sampling_error_mm", "technique_error_mm",
                                                            "total_error_mm"]].mean()
@@ -156,11 +164,8 @@ def thickness_chart(table, path):
     return _save(fig, path)
 
 
-def shadowmap_chart(table, path):
-    d = _rows(table, "shadowmap")
-    if d is None or d.empty:
-        return _empty(path, "depth-map model vs shadow-map resolution and bias")
-    plt = _plt()
+@_chart("shadowmap", "depth-map model vs shadow-map resolution and bias")
+def shadowmap_chart(d, plt, path):
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     mp = d[d.get("thickness", "map") == "map"] if "thickness" in d else d
     for scene, sub in mp.groupby("scene"):
@@ -183,11 +188,8 @@ def shadowmap_chart(table, path):
     return _save(fig, path)
 
 
-def fog_chart(table, path):
-    d = _rows(table, "fog_encoding")
-    if d is None or d.empty:
-        return _empty(path, "RGB8-encoded depth")
-    plt = _plt()
+@_chart("fog_encoding", "RGB8-encoded depth")
+def fog_chart(d, plt, path):
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     for dither, sub in d.groupby("dither"):
         sub = sub.sort_values("bits")
@@ -202,11 +204,8 @@ def fog_chart(table, path):
     return _save(fig, path)
 
 
-def tsd_chart(table, path):
-    d = _rows(table, "tsd_uv")
-    if d is None or d.empty:
-        return _empty(path, "texture-space diffusion at seams and stretch")
-    plt = _plt()
+@_chart("tsd_uv", "texture-space diffusion at seams and stretch")
+def tsd_chart(d, plt, path):
     labels = [f"{r.scene}/{r.uv}\n{r.edge}, {'stretch' if r.stretch else 'no stretch'}" for r in d.itertuples()]
     x = np.arange(len(d))
     fig, ax = plt.subplots(figsize=(max(6, 0.8 * len(d) + 2), 4))
@@ -220,11 +219,8 @@ def tsd_chart(table, path):
     return _save(fig, path)
 
 
-def direction_chart(table, path):
-    d = _rows(table, "light_direction")
-    if d is None or d.empty:
-        return _empty(path, "light direction sweep")
-    plt = _plt()
+@_chart("light_direction", "light direction sweep")
+def direction_chart(d, plt, path):
     dirs = ["front", "side", "grazing", "back"]
     fig, ax = plt.subplots(figsize=(7, 4))
     for model, sub in d.groupby("model", sort=False):
@@ -236,11 +232,8 @@ def direction_chart(table, path):
     return _save(fig, path)
 
 
-def noise_chart(table, path):
-    d = _rows(table, "gt_noise")
-    if d is None or d.empty:
-        return _empty(path, "ground-truth noise")
-    plt = _plt()
+@_chart("gt_noise", "ground-truth noise")
+def noise_chart(d, plt, path):
     fig, ax = plt.subplots(figsize=(6, 4))
     for model, sub in d.groupby("model", sort=False):
         sub = sub.sort_values("train_spp")
@@ -252,11 +245,8 @@ def noise_chart(table, path):
     return _save(fig, path)
 
 
-def restarts_chart(table, path):
-    d = _rows(table, "restarts")
-    if d is None or d.empty:
-        return _empty(path, "fit stability (restarts)")
-    plt = _plt()
+@_chart("restarts", "fit stability (restarts)")
+def restarts_chart(d, plt, path):
     fig, ax = plt.subplots(figsize=(6, 4))
     x = np.arange(len(d))
     lo = d["delta_e00"] - d["delta_e00_min"]
@@ -268,11 +258,8 @@ def restarts_chart(table, path):
     return _save(fig, path)
 
 
-def selection_chart(table, path):
-    d = _rows(table, "claim")
-    if d is None or d.empty:
-        return _empty(path, "model selection")
-    plt = _plt()
+@_chart("claim", "model selection")
+def selection_chart(d, plt, path):
     autos = d[d["model"] == "auto"]
     counts = autos["auto_choice"].value_counts()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))

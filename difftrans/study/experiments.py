@@ -84,15 +84,16 @@ def claim(p: dict) -> list[dict]:
     sc = _scene(p)
     cfg = _cfg(p)
     quick = p.get("quick", False)
+    short = quick or p.get("candidates", "full") == "quick"  # the shorter auto candidate list
     prior = prior_from_scene(sc)
     extra = [] if sc.kind == "fog" else [("preintegrated", make_model("preintegrated", prior))]
-    passes = candidate_passes(sc, quick)
+    passes = candidate_passes(sc, short)
     for _, m in extra:
         passes |= m.passes
     lam_model = make_model("lambert", prior)
     passes |= lam_model.passes
     data = prepare_data(sc, passes, cfg)
-    pool = candidates(sc, quick)
+    pool = candidates(sc, short)
     if quick and sc.kind != "fog":  # the tiny sweep fits one candidate of each kind
         pool = [c for c in pool if c.label in ("lambert", "wrap", "depthmap ramp 2", "tsd gauss")]
     fits = []

@@ -120,9 +120,13 @@ def _speed_lines(table) -> list[str]:
             ms_eq = float(np.exp(np.interp(np.log(eq), np.log(s["spp"].astype(float)),
                                            np.log(s["forward_ms"].astype(float)))))
             speed = ms_eq / float(r["forward_ms"])
+            eq_s = _f(eq, 1)
         else:
             ms_eq, speed = float("nan"), float("nan")
-        lines.append(f"| {r['model']} | {_f(r['forward_ms'], 3)} | {_f(r['delta_e00'])} | {_f(eq, 1)} | "
+            lo, hi = s["spp"].min(), s["spp"].max()
+            worse = float(r["delta_e00"]) > float(s["delta_e00"].max())
+            eq_s = f"< {lo:.0f} (worse than Mitsuba at {lo:.0f} spp)" if worse else f"> {hi:.0f}"
+        lines.append(f"| {r['model']} | {_f(r['forward_ms'], 3)} | {_f(r['delta_e00'])} | {eq_s} | "
                      f"{_f(ms_eq, 1)} | {_f(speed, 0)}× |")
     return lines
 

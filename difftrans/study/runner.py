@@ -70,7 +70,11 @@ def plan(cfg: StudyConfig) -> list[Task]:
 
     b = cfg.base()
     mats = cfg.materials or tuple(preset_names())
-    tasks = [Task("claim", {**b, "scene": s, "material": m}) for s in cfg.scenes for m in mats]
+    # the default scene gets the full auto candidate list (ramps 2…32, 1–3 Gaussians); the other
+    # scene × material cases the shorter one (ramps 2, 8; 1–2 Gaussians), to keep the sweep to hours
+    tasks = [Task("claim", {**b, "scene": s, "material": m,
+                            "candidates": "full" if s == "skin_sphere" else "quick"})
+             for s in cfg.scenes for m in mats]
     tasks.append(Task("claim", {**b, "scene": "fog_volume", "material": ""}))
     q = cfg.quick
     spp_list = [1, 4] if q else [1, 4, 16, 64, 256, 1024]
@@ -98,7 +102,7 @@ def plan(cfg: StudyConfig) -> list[Task]:
     uv_cases = ([("skin_sphere", "default")] if q else
                 [("skin_sphere", "default"), ("skin_sphere", "spherical"), ("blob_mesh", "default")])
     edge_cases = ([("dilate", True)] if q else
-                  [(e, st) for e in ("dilate", "normalize", "none") for st in (True, False)])
+                  [(e, st) for e in ("dilate", "chart", "normalize", "none") for st in (True, False)])
     for s, uv in uv_cases:
         for edge, stretch in edge_cases:
             tasks.append(Task("tsd_uv", {**b, "scene": s, "material": "skin1", "uv": uv, "edge": edge,

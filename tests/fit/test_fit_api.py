@@ -92,6 +92,9 @@ def test_choose_picks_cheapest_within_tolerance():
     assert fits[idx][0] == "d"  # 4.95 > 4.0 + 0.5
     idx, tol, _ = choose(fits, floor_de=1.0)
     assert fits[idx][0] == "b"  # 5.0 within 4.0 + 1.0, cheaper than c and d
+    # the candidate order decides, not a (noisy) measured time: c measures faster than b here
+    fits[2][1].forward_ms = 0.05
+    assert fits[choose(fits, floor_de=1.0)[0]][0] == "b"
 
 
 def test_image_loss_matches_residuals():

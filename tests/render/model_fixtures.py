@@ -22,12 +22,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# ``difftrans.fit`` first: while ``difftrans/fit/__init__.py`` imports ``render.model`` (which
-# imports ``fit.transforms``), importing ``difftrans.render`` first fails with a circular import.
-import difftrans.fit  # noqa: F401, I001
 from difftrans.materials import preset
-from difftrans.render.buffers import (Buffers, LightExact, LightInput, LightMap, Screen, UVMaps,
-                                      ViewThickness)
+from difftrans.render.buffers import (
+    Buffers,
+    LightExact,
+    LightInput,
+    LightMap,
+    Screen,
+    UVMaps,
+    ViewThickness,
+)
 from difftrans.render.lights import DIRECTIONAL, POINT, SPOT, LightArrays
 from difftrans.render.model import Prior
 
@@ -35,7 +39,7 @@ F32 = np.float32
 CENTER = np.zeros(3)
 RADIUS = 10.0
 CAMERA = np.array([0.0, 0.0, 60.0])
-PRIOR = Prior(preset("skin1"), radius=RADIUS, thickness_scale=2.0 * RADIUS, shadow_bias=0.1)
+PRIOR = Prior(preset("skin1"), radius=RADIUS, thickness_scale=2.0 * RADIUS)
 
 #: model configurations covering every model and every option value that changes the code path
 #: (each compiled once per test process, so options are combined rather than one per config;
@@ -43,11 +47,12 @@ PRIOR = Prior(preset("skin1"), radius=RADIUS, thickness_scale=2.0 * RADIUS, shad
 CONFIGS = {
     "lambert": ("lambert", {}),
     "wrap_energy_shadow": ("wrap", {"variant": "energy", "shadows": True}),
-    "wrap_baked": ("wrap", {"variant": "baked", "ramp_size": 9}),
-    "depthmap_ramp": ("depthmap", {}),
-    "depthmap_exp_fresnel": ("depthmap", {"profile": "exp", "fresnel": True, "front": "lambert"}),
+    "wrap_baked": ("wrap", {"variant": "baked", "ramp_size": 9, "shadows": False}),
+    "depthmap_ramp": ("depthmap", {"shadows": False}),
+    "depthmap_exp_fresnel": ("depthmap", {"profile": "exp", "fresnel": True, "front": "lambert",
+                                          "shadows": False}),
     "depthmap_burley_exact": ("depthmap", {"profile": "burley", "thickness": "exact",
-                                           "fresnel": True, "wrap_variant": "energy"}),
+                                           "fresnel": True, "wrap_variant": "energy", "shadows": False}),
     "fog": ("fog", {}),
     "fog_ramp": ("fog", {"form": "ramp", "ramp_size": 6}),
     "fog_ramp_add": ("fog", {"form": "ramp_add", "ramp_size": 5}),
@@ -55,11 +60,12 @@ CONFIGS = {
     "tsd_gaussians_norm": ("tsd", {"kernel": "gaussians", "n_gauss": 3, "edge": "normalize"}),
     "tsd_burley_none": ("tsd", {"kernel": "burley", "edge": "none", "stretch": False,
                                 "mix": False, "shadows": False}),
+    "tsd_chart": ("tsd", {"edge": "chart", "shadows": False, "levels": 2}),
     "combined": ("combined", {"trans_bias": 0.2, "monotone": False, "filtering": "nearest"}),
-    "preintegrated": ("preintegrated", {"table_size": (16, 8)}),
+    "preintegrated": ("preintegrated", {"table_size": (16, 8), "shadows": False}),
     "preintegrated_gaussians": ("preintegrated", {"kernel": "gaussians", "n_gauss": 2,
                                                   "table_size": (16, 8), "shadows": True}),
-    "preintegrated_grid": ("preintegrated", {"lut": "grid", "grid": (6, 3)}),
+    "preintegrated_grid": ("preintegrated", {"lut": "grid", "grid": (6, 3), "shadows": False}),
 }
 
 
@@ -242,7 +248,8 @@ DEFAULT_CHARTS = ((1, 1, 8, 7), (2, 9, 14, 15), (10, 2, 15, 7))  # (row0, col0, 
 def random_uv(rng, n=16, charts=DEFAULT_CHARTS, texel_ref=2.0, density=(0.7, 1.5),
               normal=None, box=9.0) -> UVMaps:
     """A random atlas: rectangular charts (given for a 16² atlas, scaled to n), brute-force nearest
-    chart texel as the gutter dilation, random texel density around ``texel_ref``.
+    chart texel as the gutter dilation, random texel density around ``texel_ref``, one chart
+    group per chart (a valid partition for ``edge = "chart"``).
 
     ``normal``: a fixed unit normal for every texel (None: random normals)."""
     s = n / 16
@@ -276,6 +283,7 @@ def random_uv(rng, n=16, charts=DEFAULT_CHARTS, texel_ref=2.0, density=(0.7, 1.5
                   texels_per_mm=f(tpm.reshape(n, n)),
                   stretch=f(np.stack([tpm, tpm], -1).reshape(n, n, 2)), texel_ref=f(ref),
                   density_range=f([np.percentile(rr, 2), np.percentile(rr, 98)]),
+                  groups=f(np.stack([chart == c for c in range(max(len(charts), 1))])),
                   curvature=f(rng.uniform(0, 0.2, (n, n))))
 
 
@@ -354,7 +362,7 @@ def strip_passes(model, buffers: Buffers, light: LightInput):
     if uv is not None and "curvature" not in p:
         uv = UVMaps(**{f: getattr(uv, f) for f in ("mask", "position", "normal", "chart", "dilate",
                                                    "texels_per_mm", "stretch", "texel_ref",
-                                                   "density_range")}, curvature=None)
+                                                   "density_range", "groups")}, curvature=None)
     b = Buffers(screen=scr, view_thickness=buffers.view_thickness if "view_thickness" in p else None,
                 uv=uv, eta=buffers.eta, roughness=buffers.roughness, specular=buffers.specular)
     li = LightInput(light=light.light, depth_map=light.depth_map if "depth_map" in p else None,

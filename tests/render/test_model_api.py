@@ -10,10 +10,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import model_fixtures as F  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-import model_fixtures as F  # noqa: E402
 from difftrans.fit.transforms import Constraint, count_params  # noqa: E402
 from difftrans.materials import preset  # noqa: E402
 from difftrans.render.model import Prior  # noqa: E402
@@ -33,6 +33,7 @@ EXPECTED_PASSES = {
     "tsd": {"screen", "uv", "shadow_map"},
     "tsd_gaussians_norm": {"screen", "uv", "shadow_map"},
     "tsd_burley_none": {"screen", "uv"},
+    "tsd_chart": {"screen", "uv"},
     "combined": {"screen", "uv", "shadow_map", "depth_map"},
     "preintegrated": {"screen", "curvature"},
     "preintegrated_gaussians": {"screen", "curvature", "shadow_map"},
@@ -44,7 +45,7 @@ EXPECTED_N = {
     "lambert": 3, "wrap_energy_shadow": 6, "wrap_baked": 9 * 3,
     "depthmap_ramp": 6 + 8 * 3, "depthmap_exp_fresnel": 3 + 6, "depthmap_burley_exact": 6 + 6,
     "fog": 6, "fog_ramp": 2 * 6 * 3, "fog_ramp_add": 5 * 3,
-    "tsd": 9, "tsd_gaussians_norm": 3 + 3 + 9 + 3, "tsd_burley_none": 6, "combined": 9 + 8 * 3,
+    "tsd": 9, "tsd_gaussians_norm": 3 + 3 + 9 + 3, "tsd_burley_none": 6, "tsd_chart": 9, "combined": 9 + 8 * 3,
     "preintegrated": 6, "preintegrated_gaussians": 3 + 2 + 6, "preintegrated_grid": 6 * 3 * 3,
 }
 
@@ -126,7 +127,10 @@ def test_single_level_without_stretch_is_fine():
     assert m.terms[0].options["levels"] == 1
 
 
-@pytest.mark.parametrize("config", list(F.CONFIGS))
+# one configuration per kind of constraint (random_init itself is model-independent): Unit,
+# MonotoneIncreasing, MonotoneDecreasing (plain / unit), Simplex, Positive floors, an empty leaf
+@pytest.mark.parametrize("config", ["wrap_baked", "depthmap_ramp", "fog_ramp", "tsd_gaussians_norm",
+                                    "tsd_burley_none", "preintegrated_grid"])
 def test_random_init_is_reproducible_and_valid(config):
     m = F.make(config)
     k = jax.random.key(42)

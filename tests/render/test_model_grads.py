@@ -11,15 +11,30 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import model_fixtures as F  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from jax.test_util import check_grads  # noqa: E402
 
-import model_fixtures as F  # noqa: E402
-from difftrans.fit.transforms import (Bounded, MonotoneDecreasing, MonotoneIncreasing,  # noqa: E402
-                                      Positive, Simplex, to_constrained, to_unconstrained)
+from difftrans.fit.transforms import (  # noqa: E402
+    Bounded,
+    MonotoneDecreasing,
+    MonotoneIncreasing,
+    Positive,
+    Simplex,
+    to_constrained,
+    to_unconstrained,
+)
+from difftrans.render.buffers import (  # noqa: E402
+    Buffers,
+    LightExact,
+    LightInput,
+    LightMap,
+    Screen,
+    UVMaps,
+    ViewThickness,
+)
 from difftrans.render.registry import make_model  # noqa: E402
-from difftrans.render.buffers import Buffers, LightExact, LightInput, LightMap, Screen, UVMaps, ViewThickness  # noqa: E402
 
 CONFIGS = list(F.CONFIGS)
 H = W = 8
@@ -96,7 +111,9 @@ def test_render_lights_matches_loop(config):
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("config", CONFIGS)
+# every model and every parameter set (tsd_chart has tsd's parameters; its blur path is checked
+# against NumPy in test_model_reference and for finite gradients below)
+@pytest.mark.parametrize("config", [c for c in CONFIGS if c != "tsd_chart"])
 def test_check_grads_every_parameter(config, base):
     """Reverse-mode gradients of Σ image·w against central differences, in float64, with respect
     to every parameter leaf of the model at a random valid point."""
@@ -105,7 +122,9 @@ def test_check_grads_every_parameter(config, base):
     p = F.params_of(config, seed=3)
     with jax.enable_x64(True):
         b64, l64, p64 = F.to_f64((buf, li, p))
-        f = lambda q: F.weighted(m)(q, b64, l64)[0]  # noqa: E731
+        # jitted: compiled once for the values and once for the VJP (both persist in the JAX
+        # compilation cache between runs)
+        f = jax.jit(lambda q: F.weighted(m)(q, b64, l64)[0])
         check_grads(f, (p64,), order=1, modes=["rev"], eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
@@ -128,7 +147,7 @@ def _screen(s: Screen, **kw) -> Screen:
 
 def _uv(u: UVMaps, **kw) -> UVMaps:
     f = {n: getattr(u, n) for n in ("mask", "position", "normal", "chart", "dilate", "texels_per_mm",
-                                    "stretch", "texel_ref", "density_range", "curvature")}
+                                    "stretch", "texel_ref", "density_range", "groups", "curvature")}
     return UVMaps(**(f | kw))
 
 
@@ -170,7 +189,8 @@ def degenerate_inputs(buf: Buffers, li: LightInput) -> dict:
             view=jnp.zeros_like(s.view), distance=zeros, curvature=zeros,
             supersample=s.supersample)), li),
         "empty_atlas": (_buffers(buf, uv=_uv(uv, mask=jnp.zeros_like(uv.mask),
-                                             chart=-jnp.ones_like(uv.chart))), li),
+                                             chart=-jnp.ones_like(uv.chart),
+                                             groups=jnp.zeros_like(uv.groups))), li),
         "zero_thickness": (_buffers(buf, view_thickness=ViewThickness(
             jnp.zeros_like(zeros), buf.view_thickness.opaque_depth, jnp.ones_like(zeros))),
             _li(li, exact=LightExact(zeros, zeros, jnp.ones_like(zeros)),
@@ -229,8 +249,9 @@ def test_finite_gradients_at_degenerate_inputs(config, base):
     assert all(np.all(np.asarray(x) == 0.0) for x in jax.tree.leaves(g))
 
 
-@pytest.mark.parametrize("config", ["wrap_energy_shadow", "wrap_baked", "depthmap_ramp", "fog_ramp",
-                                    "tsd_gaussians_norm", "preintegrated_gaussians"])
+# every constraint class: Unit, Positive (with floors), MonotoneIncreasing, MonotoneDecreasing
+# (plain and unit), Simplex
+@pytest.mark.parametrize("config", ["wrap_baked", "depthmap_ramp", "fog_ramp", "tsd_gaussians_norm"])
 def test_finite_gradients_through_constraints_at_extreme_unconstrained_values(config, base):
     """The fitter's view: d image / d u through to_constrained, for u = ±30 (saturated
     softplus/sigmoid/softmax/cumprod)."""

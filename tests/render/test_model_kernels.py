@@ -10,11 +10,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 import jax.numpy as jnp  # noqa: E402
+import model_fixtures as F  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from scipy import integrate, special  # noqa: E402
 
-import model_fixtures as F  # noqa: E402
 from difftrans.render import kernels  # noqa: E402
 from difftrans.render.tsd import BurleyTSD, GaussiansTSD, GaussTSD, blur_texture, prepare_blur  # noqa: E402
 
@@ -112,16 +112,28 @@ def test_blur_of_an_impulse_conserves_energy():
     assert (gn * xx).sum() / gn.sum() == pytest.approx(n // 2, abs=1e-3)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Known limitation (reported): with the analytic frequency response cut at the grid's "
-    "Nyquist frequency, a kernel narrower than about a texel is band-limited, with negative "
-    "lobes of ~1.5 % of an impulse at σ = 0.4 texel: non-negative irradiance can blur to "
-    "negative radiance."))
 def test_narrow_kernel_blur_of_an_impulse_is_non_negative():
+    """The sampled-kernel spectra (Poisson-periodised) give positive taps even below a texel;
+    the bare continuous spectrum cut at Nyquist rings (kept here as the counter-example)."""
     n = 16
+    fy, fx = kernels.frequency_axes(n)
+    for resp in (kernels.sampled_gaussian_response(jnp.full(3, 0.4), fy, fx),
+                 kernels.sampled_gaussians_response(jnp.asarray([0.16, 0.05]), jnp.full((2, 3), 0.5), fy, fx)):
+        out = kernels.fft_blur(_impulse(n), resp)
+        assert float(out.min()) > -1e-6
+        np.testing.assert_allclose(np.asarray(out).sum((0, 1)), 1.0, atol=1e-4)
     rho = kernels.frequency_grid(n)
-    out = kernels.fft_blur(_impulse(n), kernels.gaussian_response(jnp.full(3, 0.4), rho[..., None]))
-    assert float(out.min()) > -1e-6
+    ringing = kernels.fft_blur(_impulse(n), kernels.gaussian_response(jnp.full(3, 0.4), rho[..., None]))
+    assert float(ringing.min()) < -1e-3
+
+
+def test_sampled_zero_width_is_the_identity():
+    n = 16
+    img = jnp.asarray(np.random.default_rng(1).uniform(0, 1, (n, n, 3)), jnp.float32)
+    fy, fx = kernels.frequency_axes(n)
+    for resp in (kernels.sampled_gaussian_response(jnp.zeros(3), fy, fx),
+                 kernels.sampled_gaussians_response(jnp.zeros(2), jnp.full((2, 3), 0.5), fy, fx)):
+        np.testing.assert_allclose(np.asarray(kernels.fft_blur(img, resp)), np.asarray(img), atol=2e-5)
 
 
 def test_zero_width_blur_is_the_identity():
@@ -160,7 +172,7 @@ def test_blur_of_constant_irradiance_is_unchanged_inside_the_charts(kernel, stre
     uv = F.random_uv(np.random.default_rng(1), 16)
     img = _constant_chart_image(uv)
     inside = np.asarray(uv.mask) > 0
-    for edge in ("dilate", "normalize"):
+    for edge in ("dilate", "normalize", "chart"):
         prep = prepare_blur(TSD_PARAMS[kernel], kernel, uv, stretch=stretch, edge=edge)
         out = np.asarray(blur_texture(img, uv, prep, edge))
         np.testing.assert_allclose(out[inside], 0.7, atol=1e-4, err_msg=edge)
@@ -187,9 +199,9 @@ def test_stretch_levels_interpolate_between_the_blur_widths():
     lo, hi = np.asarray(uv.density_range)
     # each texel equals the blur of its level mix (recomputed level by level)
     scales = np.asarray(uv.texel_ref) * np.exp(np.linspace(np.log(lo), np.log(hi) + 1e-6, 4))
-    rho = kernels.frequency_grid(n)
-    levels = [np.asarray(kernels.fft_blur(img, kernels.gaussian_response(p.sigma * sc, rho[..., None])))
-              / np.asarray(kernels.fft_blur(jnp.ones_like(img), kernels.gaussian_response(p.sigma * sc, rho[..., None])))
+    fy, fx = kernels.frequency_axes(n)
+    levels = [np.asarray(kernels.fft_blur(img, kernels.sampled_gaussian_response(p.sigma * sc, fy, fx)))
+              / np.asarray(kernels.fft_blur(jnp.ones_like(img), kernels.sampled_gaussian_response(p.sigma * sc, fy, fx)))
               for sc in scales]
     x = np.clip(np.log(ratio), np.log(lo), np.log(hi) + 1e-6)
     mix = sum(np.interp(x, np.log(scales / float(uv.texel_ref)), np.eye(4)[i])[..., None] * levels[i]
@@ -198,3 +210,23 @@ def test_stretch_levels_interpolate_between_the_blur_widths():
     # without the correction every texel uses the median density's width
     flat = np.asarray(blur_texture(img, uv, prepare_blur(p, "gauss", uv, stretch=False)))
     assert np.abs(flat - out).max() > 1e-3
+
+
+def test_chart_edge_keeps_light_from_leaking_between_neighbouring_charts():
+    """Light on one chart only: with edge = "chart" (each chart its own group here) a chart two
+    texels away in the atlas stays dark; the single-group edges leak light into it."""
+    uv = F.random_uv(np.random.default_rng(3), 16)
+    chart = np.asarray(uv.chart)
+    img = jnp.asarray(np.where((chart == 0)[..., None], 1.0, 0.0) * np.ones(3), jnp.float32)
+    wide = GaussTSD(jnp.full(3, 0.5), jnp.full(3, 1.5), jnp.zeros(3))  # 3 texels at 2 texels/mm
+    out = {}
+    for edge in ("chart", "normalize", "dilate"):
+        prep = prepare_blur(wide, "gauss", uv, stretch=False, edge=edge)
+        out[edge] = np.asarray(blur_texture(img, uv, prep, edge))
+    other = chart == 1
+    assert np.abs(out["chart"][other]).max() < 1e-5
+    np.testing.assert_allclose(out["chart"][chart == 0], 1.0, atol=1e-4)  # and none leaks out
+    assert out["normalize"][other].max() > 1e-2 and out["dilate"][other].max() > 1e-2
+    # the gutter reads the nearest chart texel (what bilinear lookups at chart borders see)
+    dil = np.asarray(uv.dilate).reshape(-1)
+    np.testing.assert_array_equal(out["chart"].reshape(-1, 3), out["chart"].reshape(-1, 3)[dil])

@@ -9,16 +9,20 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import model_fixtures as F  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-import model_fixtures as F  # noqa: E402
 from difftrans.fit.transforms import MonotoneDecreasing  # noqa: E402
 from difftrans.render.buffers import Buffers, LightExact, LightInput, ViewThickness  # noqa: E402
-from difftrans.render.depthmap import (BurleyTransmission, ExpTransmission,  # noqa: E402
-                                       RampTransmission, transmission_profile, transmission_term)
+from difftrans.render.depthmap import (  # noqa: E402
+    BurleyTransmission,
+    ExpTransmission,
+    RampTransmission,
+    transmission_profile,
+    transmission_term,
+)
 from difftrans.render.diffuse import RampParams, wrap_function  # noqa: E402
 from difftrans.render.model import shade_inputs  # noqa: E402
 from difftrans.render.registry import make_model  # noqa: E402
@@ -275,8 +279,8 @@ def test_preintegrated_is_lambert_on_flat_regions(base):
             sc = F.np_screen(flat)
             wi, e = F.np_incident(li.light, sc["position"])
             nl = np.sum(sc["normal"] * wi, -1)
-            vis = (F.np_pcf(li.shadow_map, sc["position"], 0.1, sc["normal"])
-                   if m.terms[0].options["shadows"] else 1.0)
+            vis = (np.where(nl > 0, F.np_pcf(li.shadow_map, sc["position"], 0.1, sc["normal"]), 1.0)
+                   if m.terms[0].options["shadows"] else 1.0)  # shadowed on the lit side only
             lam = np.interp(nl, nodes, np.maximum(nodes, 0)) * vis
             ref = sc["mask"][..., None] * np.asarray(p["preintegrated"].albedo) / np.pi * e * lam[..., None]
             np.testing.assert_allclose(img, ref, atol=1e-3 * np.abs(ref).max())
@@ -290,7 +294,10 @@ def test_preintegrated_table_is_a_bounded_non_decreasing_lighting_function(confi
     tab = np.asarray(m.prepare(p, buf)["preintegrated"]) / np.asarray(p["preintegrated"].albedo)
     assert np.all(tab >= 0) and np.all(tab <= 1 + 1e-5)
     assert np.all(np.diff(tab, axis=0) >= -1e-5)  # brighter as n·l grows
-    assert tab[-1].min() > 0.8 and tab[0].max() < 0.2
+    # flat regions (κ = 0) are exactly Lambert: max(n·l, 0)
+    nl = np.linspace(-1.0, 1.0, tab.shape[0])
+    np.testing.assert_allclose(tab[:, 0], np.maximum(nl, 0)[:, None] * np.ones(3), atol=2e-3)
+    assert tab[0].max() < 0.2
     # curvature wraps light past the terminator: more light at n·l = 0 on curved regions
     mid = tab.shape[0] // 2
     assert tab[mid, -1].min() > tab[mid, 0].max()
@@ -319,7 +326,7 @@ def np_ggx(n, l, v, eta, alpha):
 
 
 def test_rough_dielectric_adds_the_same_ggx_term_to_every_model():
-    buf, li = F.random_case(33, h=4, w=4)
+    buf, li = F.random_case(33, h=H, w=W)
     spec = Buffers(screen=buf.screen, view_thickness=buf.view_thickness, uv=buf.uv, eta=1.4,
                    roughness=0.3, specular=True)
     s = F.np_screen(buf)
@@ -336,4 +343,16 @@ def test_rough_dielectric_adds_the_same_ggx_term_to_every_model():
     m = make_model("lambert", F.PRIOR, shadows=False)
     p = m.init(F.PRIOR)
     np.testing.assert_allclose(np.asarray(m(p, same, li)), np.asarray(m(p, buf, li)), atol=1e-9)
-    jax.block_until_ready(p)
+
+
+def test_texture_coord_makes_a_gpu_linear_filter_reproduce_the_ramp():
+    """A shader sampling a K×1 texture at texture_coord(x) with linear filtering and clamp-to-edge
+    (texel k centred at (k + ½)/K) reads what ramp_lookup computes."""
+    from difftrans.render.ramps import ramp_lookup, texture_coord
+
+    vals = np.random.default_rng(3).uniform(0, 1, (5, 3))
+    x = np.linspace(-5.0, 25.0, 61)
+    c = np.asarray(texture_coord(jnp.asarray(x), 5, 0.0, 20.0))
+    gpu = np.stack([np.interp(c * 5 - 0.5, np.arange(5), vals[:, ch]) for ch in range(3)], -1)
+    np.testing.assert_allclose(np.asarray(ramp_lookup(jnp.asarray(vals), jnp.asarray(x), 0.0, 20.0)),
+                               gpu, atol=1e-6)

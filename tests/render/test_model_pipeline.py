@@ -10,10 +10,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import model_fixtures as F  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-import model_fixtures as F  # noqa: E402
 from difftrans.render.depthmap import RampTransmission, transmission_term  # noqa: E402
 from difftrans.render.model import prior_from_scene, shade_inputs  # noqa: E402
 from difftrans.render.registry import make_model  # noqa: E402

@@ -9,14 +9,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import model_fixtures as F  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from scipy.signal import fftconvolve  # noqa: E402
 
-import model_fixtures as F  # noqa: E402
-from difftrans.render import kernels  # noqa: E402
 from difftrans.render.buffers import Buffers  # noqa: E402
 from difftrans.render.preintegrated import penner_lut  # noqa: E402
 
@@ -44,9 +42,12 @@ def shading(buf, li):
 
 
 def np_front(buf, li, p, variant, shadows=False, bias=0.1, albedo_key="albedo"):
-    """Lambert / wrap / energy / baked front diffuse [Hk, Wk, 3]."""
+    """Lambert / wrap / energy / baked front diffuse [Hk, Wk, 3]. Wrapped variants take the
+    shadow only on the side facing the light (n·l > 0); Lambert is 0 on the other side anyway."""
     s, wi, e, nl = shading(buf, li)
     vis = F.np_pcf(li.shadow_map, s["position"], bias, s["normal"])[..., None] if shadows else 1.0
+    if variant != "lambert" and shadows:
+        vis = np.where(nl > 0, vis, 1.0)
     if variant == "baked":
         f = F.np_ramp(np.asarray(p.ramp), nl[..., 0], -1.0, 1.0)
         return s["mask"][..., None] * f / np.pi * e * vis
@@ -216,40 +217,48 @@ def np_burley_blur(img, d):
     n, m = img.shape
     fy = np.fft.fftfreq(2 * n)[:, None]
     fx = np.fft.fftfreq(2 * m)[None, :]
-    w2 = (2 * np.pi) ** 2 * (fx**2 + fy**2)
-    h = (2 * np.pi) / (8 * np.pi * d) * (1 / np.sqrt(1 / d**2 + w2) + 1 / np.sqrt(1 / (9 * d**2) + w2))
+
+    def hank(w2):
+        return (2 * np.pi) / (8 * np.pi * d) * (1 / np.sqrt(1 / d**2 + w2) + 1 / np.sqrt(1 / (9 * d**2) + w2))
+
+    h = hank((2 * np.pi) ** 2 * (fx**2 + fy**2))
     big = np.zeros((2 * n, 2 * m))
     big[:n, :m] = img
     return np.real(np.fft.ifft2(np.fft.fft2(big) * h))[:n, :m]
 
 
-def np_blur_channel(img, mask, kernel, width_texels, edge, gauss_w=None):
-    """One channel, one density level: returns the normalised blur."""
+def np_blur(img, kernel, width_texels, gauss_w=None):
+    """One channel [N, N], one kernel width (texels)."""
     if kernel == "gauss":
-        blur = lambda x: np_gauss_blur(x, width_texels)  # noqa: E731
-    elif kernel == "gaussians":
-        blur = lambda x: sum(wi * np_gauss_blur(x, s) for wi, s in zip(gauss_w, width_texels))  # noqa: E731
-    else:
-        blur = lambda x: np_burley_blur(x, width_texels)  # noqa: E731
-    weight = mask if edge == "normalize" else np.ones_like(mask)
-    num = blur(img)
-    den = blur(weight)
-    return np.where(np.abs(den) > 1e-8, num / np.where(np.abs(den) > 1e-8, den, 1), 0.0)
+        return np_gauss_blur(img, width_texels)
+    if kernel == "gaussians":
+        return sum(wi * np_gauss_blur(img, s) for wi, s in zip(gauss_w, width_texels, strict=True))
+    return np_burley_blur(img, width_texels)
 
 
-def np_tsd(buf, li, p, kernel, edge, stretch, mix, shadows, levels=4, bias=0.1):
+def np_safe_ratio(num, den, eps=1e-4):
+    return np.where(np.abs(den) > eps, num / np.where(np.abs(den) > eps, den, 1), 0.0)
+
+
+def np_tsd(buf, li, p, kernel, edge, stretch, mix, shadows, levels, bias=0.1):
     uv = buf.uv
     n = uv.mask.shape[0]
     mask = np.asarray(uv.mask, float)
     pos = np.asarray(uv.position, float)
+    dil = np.asarray(uv.dilate).reshape(-1)
     wi, e = F.np_incident(li.light, pos)
     irr = e * np.maximum(np.sum(np.asarray(uv.normal, float) * wi, -1, keepdims=True), 0)
     if shadows:
         irr = irr * F.np_pcf(li.shadow_map, pos, bias, np.asarray(uv.normal, float))[..., None]
+    # (source image, normalisation weight) pairs whose normalised blurs are summed with a mask
     if edge == "dilate":
-        src = irr.reshape(-1, 3)[np.asarray(uv.dilate).reshape(-1)].reshape(irr.shape)
-    else:
-        src = irr * mask[..., None]
+        parts = [(irr.reshape(-1, 3)[dil].reshape(irr.shape), np.ones((n, n)), np.ones((n, n)))]
+    elif edge == "none":
+        parts = [(irr * mask[..., None], np.ones((n, n)), np.ones((n, n)))]
+    elif edge == "normalize":
+        parts = [(irr * mask[..., None], mask, np.ones((n, n)))]
+    else:  # chart: each group of charts on its own, kept on its own texels
+        parts = [(irr * g[..., None], g, g) for g in np.asarray(uv.groups, float)]
     ref = float(uv.texel_ref)
     if stretch:
         lo, hi = np.asarray(uv.density_range, float)
@@ -264,14 +273,16 @@ def np_tsd(buf, li, p, kernel, edge, stretch, mix, shadows, levels=4, bias=0.1):
     for lv, sc in enumerate(scales):
         for c in range(3):
             if kernel == "gauss":
-                out = np_blur_channel(src[..., c], mask, "gauss", float(p.sigma[c]) * sc, edge)
+                w, gw = float(p.sigma[c]) * sc, None
             elif kernel == "gaussians":
-                out = np_blur_channel(src[..., c], mask, "gaussians",
-                                      np.sqrt(np.asarray(p.variances, float)) * sc, edge,
-                                      gauss_w=np.asarray(p.weights, float)[:, c])
+                w, gw = np.sqrt(np.asarray(p.variances, float)) * sc, np.asarray(p.weights, float)[:, c]
             else:
-                out = np_blur_channel(src[..., c], mask, "burley", float(p.d[c]) * sc, edge)
-            blurred[..., c] += wts[lv] * out
+                w, gw = float(p.d[c]) * sc, None
+            for src, weight, keep in parts:
+                out = np_safe_ratio(np_blur(src[..., c], kernel, w, gw), np_blur(weight, kernel, w, gw))
+                blurred[..., c] += wts[lv] * keep * out
+    if edge == "chart":
+        blurred = blurred.reshape(-1, 3)[dil].reshape(blurred.shape)
     s, wi_s, e_s, nl = shading(buf, li)
     xy = np.stack([s["uv"][..., 0] * n - 0.5, s["uv"][..., 1] * n - 0.5], -1)
     diffuse = F.np_bilinear(blurred, xy, "clamp")
@@ -303,14 +314,13 @@ def tsd_case(seed, kind):
 
 
 @pytest.mark.parametrize("kind", ("point", "directional"))
-@pytest.mark.parametrize("config,kernel,edge,stretch,mix,shadows", [
-    ("tsd", "gauss", "dilate", True, True, True),
-    ("tsd_gaussians_norm", "gaussians", "normalize", True, True, True),
-    ("tsd_burley_none", "burley", "none", False, False, False)])
-def test_tsd_matches_numpy(config, kernel, edge, stretch, mix, shadows, kind):
+@pytest.mark.parametrize("config", ["tsd", "tsd_gaussians_norm", "tsd_burley_none", "tsd_chart"])
+def test_tsd_matches_numpy(config, kind):
     buf, li = tsd_case(13, kind)
     p = tsd_params(config, F.params_of(config, seed=4))
-    ref = np_tsd(buf, li, p["tsd"], kernel, edge, stretch, mix, shadows)
+    o = F.make(config).terms[0].options
+    ref = np_tsd(buf, li, p["tsd"], o["kernel"], o["edge"], o["stretch"], o["mix"], o["shadows"],
+                 o["levels"])
     assert np.abs(ref).max() > 0
     assert_close(F.render(config, p, buf, li), ref, rtol=2e-3, atol_rel=2e-4)
 
@@ -318,7 +328,8 @@ def test_tsd_matches_numpy(config, kernel, edge, stretch, mix, shadows, kind):
 def test_combined_is_tsd_plus_transmission():
     buf, li = tsd_case(14, "point")
     p = tsd_params("combined", F.params_of("combined", seed=6))
-    tsd = np_tsd(buf, li, p["tsd"], "gauss", "dilate", True, True, True)
+    o = F.make("combined").terms[0].options
+    tsd = np_tsd(buf, li, p["tsd"], "gauss", "dilate", True, True, True, o["levels"])
     trans = np_transmission(buf, li, p["transmission"], "ramp", "map", 0.2, "nearest", False,
                             F.PRIOR.thickness_scale)
     assert_close(F.render("combined", p, buf, li), tsd + trans, rtol=2e-3, atol_rel=2e-4)
@@ -354,6 +365,14 @@ def np_gaussians_profile(variances, weights):
                             / (2 * np.pi * v[None, :, None]), axis=1)
 
 
+def np_gaussians_line_profile(variances, weights):
+    """The same sum of Gaussians integrated across a line (what the ring integral uses)."""
+    v = np.asarray(variances, float)
+    w = np.asarray(weights, float)
+    return lambda r: np.sum(w[None] * np.exp(-r[:, None, None] ** 2 / (2 * v[None, :, None]))
+                            / np.sqrt(2 * np.pi * v[None, :, None]), axis=1)
+
+
 def np_lut_lookup(table, nl, kappa, kappa_max):
     """Bilinear table lookup, n·l ∈ [−1, 1] along axis 0 and κ ∈ [0, κmax] along axis 1."""
     kx, ky = table.shape[:2]
@@ -379,17 +398,18 @@ def test_penner_table_gaussians_matches_brute_force():
                                atol=1e-3)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (reported, not fixed): Burley's R(r) ~ 1/r makes the ring integral's weights "
-    "∫R(2r sin(x/2))dx diverge logarithmically at x = 0, so the table is set by the quadrature "
-    "(quad = 96) rather than by d: refining it drifts towards Lambert."))
 def test_penner_table_burley_converges_with_quadrature():
-    from difftrans.render.kernels import burley_profile
+    """The ring integral of Burley's line-projected profile (a log singularity) converges, so
+    the table is set by d, not by the quadrature (the bare 1/r profile diverged)."""
+    from difftrans.render.kernels import burley_line_profile
 
     d = jnp.asarray([1.0, 0.5, 0.25])
-    coarse = penner_lut(lambda rr: burley_profile(d, rr[..., None]), 1.0, 9, 5, 0.5)
-    fine = penner_lut(lambda rr: burley_profile(d, rr[..., None]), 1.0, 9, 5, 0.5, quad=3072)
+    coarse = penner_lut(lambda rr: burley_line_profile(d, rr[..., None]), 1.0, 9, 5, 0.5)
+    fine = penner_lut(lambda rr: burley_line_profile(d, rr[..., None]), 1.0, 9, 5, 0.5, quad=3072)
     np.testing.assert_allclose(np.asarray(coarse), np.asarray(fine), atol=1e-2)
+    # and d matters: a wider profile lights further past the terminator
+    wide = penner_lut(lambda rr: burley_line_profile(2.0 * d, rr[..., None]), 1.0, 9, 5, 0.5)
+    assert float(wide[4, -1, 0]) > float(coarse[4, -1, 0]) + 0.01
 
 
 @pytest.mark.parametrize("config", ["preintegrated", "preintegrated_gaussians", "preintegrated_grid"])
@@ -405,16 +425,24 @@ def test_preintegrated_matches_numpy(config):
         table = np.asarray(t.table, float)
     elif config == "preintegrated_gaussians":
         nt, nk = term.options["table_size"]
-        table = np_penner_table(np_gaussians_profile(t.variances, t.weights), nt, nk, kmax,
+        table = np_penner_table(np_gaussians_line_profile(t.variances, t.weights), nt, nk, kmax,
                                 float(np.sqrt(np.max(np.asarray(t.variances)))))
         table = table * np.asarray(t.albedo)
     else:
-        # Burley's table is quadrature-defined (see the xfail above): compare with the model's
-        # own table and check only the lookup and shading here
-        table = np.asarray(m.prepare(p, buf)["preintegrated"], float)
+        # Burley's line profile has a log singularity: brute force with a fine midpoint rule
+        nt, nk = term.options["table_size"]
+        from scipy.special import k0
+
+        dd = np.asarray(t.d, float)
+
+        def prof(r):
+            r = np.maximum(r, 1e-12)[:, None]
+            return (k0(r / dd) + k0(r / (3 * dd))) / (4 * np.pi * dd)
+
+        table = np_penner_table(prof, nt, nk, kmax, 3.0 * float(dd.max())) * np.asarray(t.albedo)
     s, wi, e, nl = shading(buf, li)
     dval = np_lut_lookup(table, nl[..., 0], s["curvature"], kmax)
-    vis = (F.np_pcf(li.shadow_map, s["position"], 0.1, s["normal"])[..., None]
+    vis = (np.where(nl > 0, F.np_pcf(li.shadow_map, s["position"], 0.1, s["normal"])[..., None], 1.0)
            if term.options["shadows"] else 1.0)
     ref = s["mask"][..., None] * dval / np.pi * e * vis
     assert_close(F.render(config, p, buf, li), ref, rtol=5e-3, atol_rel=2e-3)

@@ -10,16 +10,26 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import model_fixtures as F  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from hypothesis.extra import numpy as hnp  # noqa: E402
 
-import model_fixtures as F  # noqa: E402
-from difftrans.fit.transforms import (Bounded, Constraint, MonotoneDecreasing,  # noqa: E402
-                                      MonotoneIncreasing, Positive, Real, Simplex, Unit,
-                                      count_params, to_constrained, to_unconstrained)
+from difftrans.fit.transforms import (  # noqa: E402
+    Bounded,
+    Constraint,
+    MonotoneDecreasing,
+    MonotoneIncreasing,
+    Positive,
+    Real,
+    Simplex,
+    Unit,
+    count_params,
+    to_constrained,
+    to_unconstrained,
+)
 
 SHAPE = (6, 3)
 ALL = [Constraint(), Real(), Positive(), Positive(floor=1e-3), Bounded(-2.0, 5.0), Unit(),
