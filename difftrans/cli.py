@@ -192,6 +192,39 @@ def export_cmd(params: Annotated[str, typer.Argument(help="params.json written b
     typer.echo(msg)
 
 
+@app.command()
+def bench(out: Annotated[str, typer.Option("--out", help="the result JSON")] = "out/bench.json",
+          md: Annotated[str | None, typer.Option("--md", help="also write this BENCHMARKS.md (and its chart)")] = None,
+          quick: Annotated[bool, typer.Option(help="tiny sizes (seconds; not meaningful speeds)")] = False,
+          model: Annotated[list[str] | None, typer.Option(help="only these models (repeat)")] = None,
+          from_json: Annotated[str | None, typer.Option("--from-json", help="only regenerate --md from this JSON")] = None):
+    """Time every model (forward, value-and-gradient, fits), its GLSL on the GL driver and Mitsuba."""
+    from dataclasses import replace
+
+    from .bench import BenchConfig, run_bench
+    from .bench.report import write_markdown
+
+    if from_json:
+        if not md:
+            _fail(ValueError("--from-json: give --md, the document to regenerate."))
+        paths = write_markdown(from_json, md)
+        typer.echo(f"wrote {paths['markdown']} and {paths['chart']}")
+        return
+    cfg = BenchConfig.quick_config() if quick else BenchConfig()
+    if model:
+        cfg = replace(cfg, models=tuple(model), fit_models=tuple(m for m in cfg.fit_models if m in model),
+                      memory_models=tuple(m for m in cfg.memory_models if m in model))
+    command = "difftrans bench" + (" --quick" if quick else "") + "".join(f" --model {m}" for m in model or []) \
+        + f" --out {out}" + (f" --md {md}" if md else "")
+    try:
+        result = run_bench(cfg, out, md=md, command=command, log=lambda s: typer.echo(s, err=True))
+    except (ValueError, RuntimeError) as exc:
+        _fail(exc)
+    met = sum(t["met"] for t in result["targets"])
+    typer.echo(f"{len(result['models'])} models in {result['seconds']:.0f} s; targets met "
+               f"{met}/{len(result['targets'])}\nresults: {out}" + (f"\nreport: {md}" if md else ""))
+
+
 def main(argv=None):
     from ._env import enable_jax_compilation_cache
 

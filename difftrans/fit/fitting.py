@@ -15,7 +15,7 @@ on this machine; parameters reported in physical units (the constrained values).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import jax
@@ -314,8 +314,3 @@ def _restart_spread(model: Model, results: list[FitResult], data: FitData) -> di
             "heldout_delta_e00_std": float(errs.std()), "heldout_delta_e00_min": float(errs.min()),
             "heldout_delta_e00_max": float(errs.max()),
             "final_losses": [float(r.losses[-1]) for r in results], "params": spread}
-
-
-def with_passes(cfg: FitConfig, **kw) -> FitConfig:
-    return replace(cfg, passes=replace(cfg.passes, **kw))
-

@@ -136,7 +136,9 @@ def _solver_loop(solver, x0, data, value_of, *, steps: int, tol: float, patience
         return solver.update(x, state, data)
 
     update = jax.jit(update)
-    state = _strong(solver.init_state(x0, data))
+    # jitted: run op by op, init_state (the objective and its gradient at x0) compiles every
+    # primitive separately, seconds per fit
+    state = _strong(jax.jit(solver.init_state)(x0, data))
     x = x0
     losses = [value_of(x0, None)]
     t0 = time.perf_counter()
@@ -168,9 +170,10 @@ def lbfgs(objective, u0, data, *, steps: int = 200, tol: float = 1e-6, patience:
 
     _check_steps(steps)
     solver = jaxopt.LBFGS(fun=objective, maxiter=steps, tol=0.0, maxls=20)
+    obj = jax.jit(objective)
 
     def value_of(u, state):
-        return float(objective(u, data)) if state is None else float(state.value)
+        return float(obj(u, data)) if state is None else float(state.value)
 
     return _solver_loop(solver, u0, data, value_of, steps=steps, tol=tol, patience=patience,
                         desc=desc, name="lbfgs")

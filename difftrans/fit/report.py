@@ -248,8 +248,8 @@ def _markdown(doc: dict, images: list[str]) -> str:
         f"{_fmt(floor['jnd_share'])} | {_fmt(floor['flip_mean'])} | {_fmt(floor['rmse'], 5)} | "
         f"{_fmt(floor['ssim'])} | |",
         "",
-        f"look score = 1 − ΔE00(model) / ΔE00(Lambert): the share of the translucency look that an "
-        f"opaque shader misses and the trick recovers. "
+        "look score = 1 − ΔE00(model) / ΔE00(Lambert): the share of the translucency look that an "
+        "opaque shader misses and the trick recovers. "
         + ("**Warning: the noise floor is above a quarter of the Lambert error; these scores are "
            "dominated by ground-truth noise (raise --score-spp).**" if doc["floor_flag"] else ""),
         "",

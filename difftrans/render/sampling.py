@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["uv_to_texel", "bilinear", "nearest"]
+__all__ = ["uv_to_texel", "bilinear", "nearest", "bilinear_taps", "flat_lookup"]
 
 
 def uv_to_texel(uv, rows: int, cols: int):
@@ -19,12 +19,19 @@ def uv_to_texel(uv, rows: int, cols: int):
     return jnp.stack([uv[..., 0] * cols - 0.5, uv[..., 1] * rows - 0.5], axis=-1)
 
 
+def flat_lookup(tex, iy, ix):
+    """``tex[iy, ix]`` for in-range integer indices, as a gather from the flattened texture
+    (the same values; XLA's CPU backend runs a one-index gather about twice as fast)."""
+    rows, cols = tex.shape[0], tex.shape[1]
+    return tex.reshape((rows * cols,) + tex.shape[2:])[iy * cols + ix]
+
+
 def _tap(tex, ix, iy, mode, fill):
     rows, cols = tex.shape[0], tex.shape[1]
     inside = (ix >= 0) & (ix < cols) & (iy >= 0) & (iy < rows)
     cx = jnp.clip(ix, 0, cols - 1)
     cy = jnp.clip(iy, 0, rows - 1)
-    val = tex[cy, cx]
+    val = flat_lookup(tex, cy, cx)
     if mode == "border":
         m = inside.reshape(inside.shape + (1,) * (val.ndim - inside.ndim))
         val = jnp.where(m, val, fill)

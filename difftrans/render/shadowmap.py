@@ -26,7 +26,7 @@ from .buffers import LightMap
 from .gbuffer import interpolate, occluder_sphere
 from .numerics import safe_div, safe_norm
 from .raycast import RayCaster
-from .sampling import bilinear, bilinear_taps, nearest
+from .sampling import bilinear, flat_lookup, nearest
 
 __all__ = ["render_light_map", "light_frame", "project", "light_distance", "sample_depth",
            "depth_thickness", "shadow_visibility", "entry_normal", "texel_footprint"]
@@ -200,15 +200,27 @@ def shadow_visibility(lm: LightMap, p, bias=0.05, filtering: str = "bilinear", n
     if normal is not None:
         p = p + normal * (normal_offset * texel_footprint(lm, p))[..., None]
     xy, _ = project(lm, p)
-    d = light_distance(lm, p)[..., None]
+    d = light_distance(lm, p)
     if filtering == "nearest":
         z = nearest(lm.depth, xy, mode="border", fill=lm.far)
-        return (d[..., 0] - bias <= z).astype(p.dtype)
-    ix, iy, w = bilinear_taps(xy)
+        return (d - bias <= z).astype(p.dtype)
+    # the four taps of :func:`~difftrans.render.sampling.bilinear_taps` one at a time: stacking
+    # them into [..., 4] index arrays first costs XLA's CPU backend more than the lookups
+    x, y = xy[..., 0], xy[..., 1]
+    x0f, y0f = jnp.floor(x), jnp.floor(y)
+    fx, fy = x - x0f, y - y0f
+    x0, y0 = x0f.astype(jnp.int32), y0f.astype(jnp.int32)
     res = lm.depth.shape[0]
-    inside = (ix >= 0) & (ix < res) & (iy >= 0) & (iy < res)
-    z = jnp.where(inside, lm.depth[jnp.clip(iy, 0, res - 1), jnp.clip(ix, 0, res - 1)], lm.far)
-    return jnp.sum(w * (d - bias <= z), axis=-1)
+    db = d - bias
+
+    def tap(ix, iy, w):
+        inside = (ix >= 0) & (ix < res) & (iy >= 0) & (iy < res)
+        z = jnp.where(inside, flat_lookup(lm.depth, jnp.clip(iy, 0, res - 1), jnp.clip(ix, 0, res - 1)),
+                      lm.far)
+        return w * (db <= z)
+
+    return (tap(x0, y0, (1 - fx) * (1 - fy)) + tap(x0 + 1, y0, fx * (1 - fy))
+            + tap(x0, y0 + 1, (1 - fx) * fy) + tap(x0 + 1, y0 + 1, fx * fy))
 
 
 def entry_normal(lm: LightMap, p):
