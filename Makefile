@@ -24,13 +24,13 @@ demo: $(STAMP)
 	$(VENV)/bin/difftrans demo --out out/demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n 2 --dist loadfile tests
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check difftrans tests
 
 bench: $(STAMP)
-	$(VENV)/bin/difftrans bench --out out/bench.json
+	$(VENV)/bin/difftrans bench --out benchmarks/bench.json --md BENCHMARKS.md
 
 study: $(STAMP)
 	$(VENV)/bin/difftrans study --out out/study

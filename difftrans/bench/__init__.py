@@ -199,9 +199,9 @@ def _glsl_bench(model, params, cfg: BenchConfig, get, log) -> dict:
 def _fits(cfg: BenchConfig, passes, log) -> dict:
     """Fits of every ``fit_models`` model with every optimiser (shared ground truth)."""
     from ..fit.fitting import FitConfig, prepare_data
+    from ..render.model import prior_from_scene
     from ..render.passes import PASSES
     from ..render.registry import make_model
-    from ..render.model import prior_from_scene
     from . import timing
 
     sc = timing.bench_scene(cfg.fit_res, cfg.fit_lights, cfg.scene)

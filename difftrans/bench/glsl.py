@@ -91,7 +91,15 @@ class GLTimer:
 
         from ..export import export_loaded, params_document_for, parse_params, shader_filename
         from ..export.blur import blur_kernel
-        from ..export.glcheck import HARNESS_MAIN, _H_MAIN, _TEXEL_MAIN, _V_MAIN, _map_textures, _tex, gl_context
+        from ..export.glcheck import (
+            _H_MAIN,
+            _TEXEL_MAIN,
+            _V_MAIN,
+            HARNESS_MAIN,
+            _map_textures,
+            _tex,
+            gl_context,
+        )
         from ..export.textures import read_texture
 
         self.ctx = ctx = gl_context()

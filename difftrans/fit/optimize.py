@@ -133,12 +133,17 @@ def _solver_loop(solver, x0, data, value_of, *, steps: int, tol: float, patience
 
     def update(x, state, data):
         traces[0] += 1
-        return solver.update(x, state, data)
+        x, state = solver.update(x, state, data)
+        return x, _strong(state)
 
-    update = jax.jit(update)
     # jitted: run op by op, init_state (the objective and its gradient at x0) compiles every
     # primitive separately, seconds per fit
     state = _strong(jax.jit(solver.init_state)(x0, data))
+    # the initial state must carry the dtypes the update returns (jaxopt's LM starts
+    # increase_factor as an int and returns a float), else the second step retraces
+    out = jax.eval_shape(lambda x, st, d: _strong(solver.update(x, st, d)[1]), x0, state, data)
+    state = jax.tree.map(lambda a, s: jnp.asarray(a, s.dtype), state, out)
+    update = jax.jit(update)
     x = x0
     losses = [value_of(x0, None)]
     t0 = time.perf_counter()

@@ -148,6 +148,20 @@ def _table_md(df, cols, fmt=None) -> list[str]:
     return lines
 
 
+def _scope_lines(table) -> list[str]:
+    """Which scene × material cases the claim table holds, read from the rows themselves."""
+    if table.empty or "experiment" not in table:
+        return ["Scope: no rows."]
+    c = table[table["experiment"] == "claim"]
+    per = {}
+    for scene, mat in c[["scene", "material"]].drop_duplicates().itertuples(index=False):
+        per.setdefault(scene, []).append(mat or "(its own medium)")
+    cases = "; ".join(f"{s}: {', '.join(ms)}" for s, ms in per.items())
+    kinds = table["experiment"].value_counts()
+    return [f"Scope of the claim table ({sum(len(v) for v in per.values())} scene × material cases): "
+            f"{cases}. Rows per experiment: " + ", ".join(f"{k} {v}" for k, v in kinds.items()) + "."]
+
+
 def write_results_md(table, out: str, cfg, chart_files: list[str], failed: list) -> str:
     from .. import imageio
 
@@ -161,6 +175,7 @@ def write_results_md(table, out: str, cfg, chart_files: list[str], failed: list)
         f"ground truth {cfg.spp} spp, scoring reference {cfg.score_spp} spp (two halves: their difference "
         f"is the noise floor), {cfg.steps} optimiser steps. Every number below is read from "
         "`results.csv` in this folder.", "",
+        *_scope_lines(table), "",
         "## Conclusion", "", _conclusion(table, summary), "",
         "## 1. The claim table", "",
         "Best trick per scene × material (held-out lights). look = 1 − ΔE00(trick)/ΔE00(best-fit "

@@ -48,13 +48,17 @@ class StudyConfig:
     steps: int = 200
     shadow_res: int = 256
     uv_res: int = 128
-    materials: tuple | None = None  # None: every Jensen preset
+    materials: tuple | None = None  # None: every Jensen preset (on the default scene)
+    #: materials of the other scenes (None: ``materials``); two contrasting ones keep the full
+    #: sweep to an evening on two cores (skin: short red mean free path; marble: long, bluish)
+    other_materials: tuple | None = ("skin1", "marble")
     scenes: tuple = OBJECT_SCENES
 
     @staticmethod
     def quick_config() -> StudyConfig:
         return StudyConfig(quick=True, res=(16, 16), spp=8, score_spp=16, steps=15, shadow_res=64,
-                           uv_res=32, materials=("skin1",), scenes=("skin_sphere",))
+                           uv_res=32, materials=("skin1",), other_materials=None,
+                           scenes=("skin_sphere",))
 
     def base(self) -> dict:
         d = {"res": list(self.res), "spp": self.spp, "score_spp": self.score_spp, "steps": self.steps,
@@ -72,9 +76,10 @@ def plan(cfg: StudyConfig) -> list[Task]:
     mats = cfg.materials or tuple(preset_names())
     # the default scene gets the full auto candidate list (ramps 2…32, 1–3 Gaussians); the other
     # scene × material cases the shorter one (ramps 2, 8; 1–2 Gaussians), to keep the sweep to hours
+    others = tuple(m for m in (cfg.other_materials or mats) if cfg.materials is None or m in mats) or mats
     tasks = [Task("claim", {**b, "scene": s, "material": m,
                             "candidates": "full" if s == "skin_sphere" else "quick"})
-             for s in cfg.scenes for m in mats]
+             for s in cfg.scenes for m in (mats if s == "skin_sphere" else others)]
     tasks.append(Task("claim", {**b, "scene": "fog_volume", "material": ""}))
     q = cfg.quick
     spp_list = [1, 4] if q else [1, 4, 16, 64, 256, 1024]
@@ -83,8 +88,8 @@ def plan(cfg: StudyConfig) -> list[Task]:
     res_list = [32, 64] if q else [64, 128, 256, 512, 1024, 2048]
     for s in (("skin_sphere", "torus") if q else ("skin_sphere", "bumpy_sphere", "torus", "ear_slab")):
         tasks.append(Task("thickness", {**b, "scene": s, "material": "skin1", "shadow_res_list": res_list}))
-    sm_res = [64] if q else [64, 128, 256, 512, 1024, 2048]
-    biases = [0.1] if q else [0.0, 0.05, 0.1, 0.3, 1.0]
+    sm_res = [64] if q else [64, 256, 1024, 2048]
+    biases = [0.1] if q else [0.0, 0.1, 1.0]
     for s in (("skin_sphere",) if q else ("skin_sphere", "torus")):
         for r in sm_res:
             tasks.append(Task("shadowmap", {**b, "scene": s, "material": "skin1", "shadow_res": r, "bias": 0.1}))
@@ -102,7 +107,7 @@ def plan(cfg: StudyConfig) -> list[Task]:
     uv_cases = ([("skin_sphere", "default")] if q else
                 [("skin_sphere", "default"), ("skin_sphere", "spherical"), ("blob_mesh", "default")])
     edge_cases = ([("dilate", True)] if q else
-                  [(e, st) for e in ("dilate", "chart", "normalize", "none") for st in (True, False)])
+                  [("dilate", True), ("dilate", False), ("chart", True), ("normalize", True), ("none", True)])
     for s, uv in uv_cases:
         for edge, stretch in edge_cases:
             tasks.append(Task("tsd_uv", {**b, "scene": s, "material": "skin1", "uv": uv, "edge": edge,

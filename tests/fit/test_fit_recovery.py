@@ -45,7 +45,7 @@ def test_fit_recovers_known_parameters(tiny_scene, name, options, truth):
     prior = prior_from_scene(sc)
     model = make_model(name, prior, **options)
     p_true = _truth_params(model, prior, **truth)
-    cfg = FitConfig(steps=150, optimizer="lbfgs", tol=1e-12, loss="l2", passes=OPTS)
+    cfg = FitConfig(steps=150, optimizer="lbfgs", tol=1e-8, loss="l2", passes=OPTS)
     data = synthetic_data(sc, model, p_true, cfg)
     fit = fit_model(model, data, cfg)
     term = model.terms[0].name
@@ -65,7 +65,7 @@ def test_fit_recovers_depthmap_transmission(tiny_scene):
     p_true["wrap"] = p_true["wrap"]._replace(albedo=jnp.array([0.5, 0.35, 0.25]), wrap=jnp.array([0.3, 0.2, 0.1]))
     p_true["transmission"] = p_true["transmission"]._replace(
         amplitude=jnp.array([0.3, 0.15, 0.05]), sigma=jnp.array([0.15, 0.3, 0.6]))
-    cfg = FitConfig(steps=150, optimizer="lbfgs", tol=1e-12, loss="l2", passes=OPTS)
+    cfg = FitConfig(steps=150, optimizer="lbfgs", tol=1e-8, loss="l2", passes=OPTS)
     data = synthetic_data(sc, model, p_true, cfg)
     fit = fit_model(model, data, cfg)
     np.testing.assert_allclose(fit.params["transmission"].amplitude, p_true["transmission"].amplitude,

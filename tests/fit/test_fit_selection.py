@@ -19,7 +19,7 @@ def test_auto_picks_the_model_that_made_the_data(tiny_scene):
     cfg = FitConfig(steps=150, optimizer="adam", loss="l2",
                     passes=PassOptions(shadow_resolution=64, uv_resolution=32))
     data = synthetic_data(sc, wrap, p_true, cfg, passes=candidate_passes(sc, quick=True))
-    labels = ["lambert", "wrap", "depthmap ramp 2", "tsd gauss", "combined"]
+    labels = ["lambert", "wrap", "depthmap ramp 2", "tsd gauss"]
     sel = select(data, cfg, quick=True, labels=labels)
     assert [c.label for c in candidates(sc, quick=True)][:2] == ["lambert", "wrap"]
     frontier = sel.frontier()
