@@ -73,8 +73,8 @@ def _conclusion(table, summary) -> str:
     for s in obj:
         models[s["best"]] = models.get(s["best"], 0) + 1
     top = sorted(models.items(), key=lambda kv: -kv[1])
-    c = table[table["experiment"] == "claim"]
-    per_model = c[~c["model"].isin(["auto", "lambert", "no fog (backdrop)"])].groupby("model")["look_score"].median()
+    c = table[(table["experiment"] == "claim") & (table["scene"] != "fog_volume")]
+    per_model = c[~c["model"].isin(["auto", "lambert"])].groupby("model")["look_score"].median()
     best_model = per_model.idxmax() if len(per_model) else "–"
     parts = [
         f"Across {n} object scene × material cases, the best fitted trick reached 90 % of the look "
@@ -82,7 +82,7 @@ def _conclusion(table, summary) -> str:
         f"({100.0 * len(reach) / max(n, 1):.0f} %); the median best look score was {np.nanmedian(looks):.2f} "
         f"(range {np.nanmin(looks):.2f} – {np.nanmax(looks):.2f}).",
         f"The trick that was most often best: {top[0][0]} ({top[0][1]} of {n} cases)." if top else "",
-        f"By median look score over all cases, the strongest single model was {best_model} "
+        f"By median look score over the object cases, the strongest single model was {best_model} "
         f"({per_model.max():.2f})." if len(per_model) else "",
     ]
     if reach:
