@@ -63,6 +63,11 @@ def prior_from_scene(scene) -> Prior:
     return Prior(material=scene.material, radius=float(r), thickness_scale=float(2.0 * r))
 
 
+#: lights rendered by one vectorised call inside :meth:`Model.render_lights` (the rest loop): the
+#: gradient's sum over a longer light axis made XLA's CPU fusion 4-10× slower per light
+LIGHT_BATCH = 4
+
+
 class Shading(NamedTuple):
     """Per-sample light quantities shared by the terms of one evaluation.
 
@@ -192,9 +197,9 @@ class Model:
 
     def render_lights(self, params: dict, buffers: Buffers, lights: LightInput):
         """[L, H, W, 3] images for a stack of L lights (the light-independent work once, then
-        vmap over the light axis)."""
+        the lights in vectorised batches of :data:`LIGHT_BATCH`, ``lax.map``)."""
         aux = self.prepare(params, buffers)
-        return jax.vmap(self.__call__, in_axes=(None, None, 0, None))(params, buffers, lights, aux)
+        return jax.lax.map(lambda lt: self(params, buffers, lt, aux), lights, batch_size=LIGHT_BATCH)
 
     def describe(self) -> dict:
         return {"name": self.name, "options": dict(self.options),

@@ -32,7 +32,9 @@ CASES = [
     ("lambert", {}, {"albedo": [0.6, 0.35, 0.2]}),
     ("wrap", {}, {"albedo": [0.55, 0.4, 0.3], "wrap": [0.5, 0.3, 0.15]}),
     ("wrap", {"variant": "energy"}, {"albedo": [0.7, 0.5, 0.3], "wrap": [0.6, 0.25, 0.1]}),
-    ("tsd", {"kernel": "gauss"}, {"albedo": [0.6, 0.4, 0.3], "sigma": [2.5, 1.8, 1.2],
+    # σ of at least ~1.5 atlas texels (64² atlas on a 10 mm sphere): a sub-texel blur is not
+    # identifiable from the image, and the fit may settle anywhere below a texel
+    ("tsd", {"kernel": "gauss"}, {"albedo": [0.6, 0.4, 0.3], "sigma": [3.0, 2.2, 1.6],
                                   "mix": [0.2, 0.3, 0.4]}),
     # d of several mm on a 10 mm sphere: the pre-integrated falloff is wide enough to pin d down
     ("preintegrated", {"kernel": "burley"}, {"albedo": [0.6, 0.4, 0.3], "d": [4.0, 2.5, 1.5]}),
@@ -45,7 +47,7 @@ def test_fit_recovers_known_parameters(tiny_scene, name, options, truth):
     prior = prior_from_scene(sc)
     model = make_model(name, prior, **options)
     p_true = _truth_params(model, prior, **truth)
-    cfg = FitConfig(steps=150, optimizer="lbfgs", tol=1e-8, loss="l2", passes=OPTS)
+    cfg = FitConfig(steps=150, optimizer="lbfgs", tol=1e-12, loss="l2", passes=OPTS)
     data = synthetic_data(sc, model, p_true, cfg)
     fit = fit_model(model, data, cfg)
     term = model.terms[0].name

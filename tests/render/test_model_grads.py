@@ -93,12 +93,14 @@ def test_jit_matches_eager(config, base):
 @pytest.mark.parametrize("config", ["lambert", "depthmap_exp_fresnel", "fog_ramp",
                                     "tsd_gaussians_norm", "preintegrated"])
 def test_render_lights_matches_loop(config):
-    buf, lights = F.random_case(22, h=H, w=W, kind=("point", "spot", "directional"), n_lights=3)
+    # 6 lights: one vectorised batch of LIGHT_BATCH (4) and a remainder of 2
+    kinds = ("point", "spot", "directional") * 2
+    buf, lights = F.random_case(22, h=H, w=W, kind=kinds, n_lights=len(kinds))
     m = F.make(config)
     p = F.params_of(config, seed=2)
     stack = jax.jit(m.render_lights)(p, buf, lights)
-    assert stack.shape == (3, H, W, 3)
-    for i in range(3):
+    assert stack.shape == (len(kinds), H, W, 3)
+    for i in range(len(kinds)):
         one = F.render(config, p, buf, F.light_index(lights, i))
         np.testing.assert_allclose(np.asarray(stack[i]), np.asarray(one), rtol=1e-4,
                                    atol=1e-6 * float(jnp.max(jnp.abs(one))))
