@@ -83,7 +83,8 @@ def study(out: OutOpt = "out/study",
           only: Annotated[list[str] | None, typer.Option(help="run only these experiments (repeat)")] = None,
           res: ResOpt = None,
           score_spp: Annotated[int | None, typer.Option("--score-spp", help="spp of the scoring reference")] = None,
-          material: Annotated[list[str] | None, typer.Option(help="materials (repeat; default: all Jensen presets)")] = None):
+          material: Annotated[list[str] | None, typer.Option(help="materials (repeat; default: all Jensen presets)")] = None,
+          every_material: Annotated[bool, typer.Option(help="every material on every scene (default: all on skin_sphere, skin1 and marble on the other scenes)")] = False):
     """Run (or resume) the sweep; write results.csv/.parquet/.json, charts/ and RESULTS.md."""
     from dataclasses import replace
 
@@ -96,6 +97,8 @@ def study(out: OutOpt = "out/study",
         cfg = replace(cfg, score_spp=score_spp)
     if material:
         cfg = replace(cfg, materials=tuple(material))
+    if every_material:
+        cfg = replace(cfg, other_materials=None)
     try:
         info = run_study(out, cfg, workers=workers, scheduler=scheduler, only=only)
     except ValueError as exc:

@@ -115,3 +115,24 @@ def test_dask_local_cluster_gives_the_same_table(quick_run, tmp_path):
     assert len(a) == len(b)
     for c in cols:  # fits and fixed-seed renders are deterministic: only timings may differ
         np.testing.assert_allclose(a[c], b[c], rtol=1e-4, atol=1e-5, err_msg=c)
+
+
+def test_plan_scope_default_full_cross_and_material_filter():
+    from dataclasses import replace
+
+    from difftrans.materials import preset_names
+    from difftrans.study.runner import OBJECT_SCENES
+
+    def cases(cfg):
+        return {(t.params["scene"], t.params["material"]) for t in plan(cfg) if t.kind == "claim"}
+
+    mats = set(preset_names())
+    default = cases(StudyConfig())
+    assert {m for s, m in default if s == "skin_sphere"} == mats
+    for s in OBJECT_SCENES[1:]:
+        assert {m for sc, m in default if sc == s} == {"skin1", "marble"}
+    assert ("fog_volume", "") in default
+    full = cases(replace(StudyConfig(), other_materials=None))
+    assert len(full) == len(OBJECT_SCENES) * len(mats) + 1
+    only = cases(replace(StudyConfig(), materials=("ketchup",)))
+    assert only == {(s, "ketchup") for s in OBJECT_SCENES} | {("fog_volume", "")}
