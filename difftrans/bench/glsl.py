@@ -15,9 +15,6 @@ Units: milliseconds per frame (all lights of the frame together) and per light.
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
 import time
 
 import numpy as np
@@ -89,7 +86,7 @@ class GLTimer:
         import jax
         import moderngl
 
-        from ..export import export_loaded, params_document_for, parse_params, shader_filename
+        from ..export import params_document_for, parse_params
         from ..export.blur import blur_kernel
         from ..export.glcheck import (
             _H_MAIN,
@@ -98,23 +95,15 @@ class GLTimer:
             HARNESS_MAIN,
             _map_textures,
             _tex,
+            exported_program,
             gl_context,
         )
-        from ..export.textures import read_texture
 
         self.ctx = ctx = gl_context()
         self.renderer = str(ctx.info.get("GL_RENDERER", "?"))
         lp = parse_params(params_document_for(model, params, eta=eta, boundary=boundary,
                                               roughness=roughness))
-        with tempfile.TemporaryDirectory(prefix="difftrans-bench-") as folder:
-            export_loaded(lp, "glsl", folder)
-            export_loaded(lp, "textures", folder)
-            with open(os.path.join(folder, shader_filename(lp.name, "glsl"))) as f:
-                code = f.read()
-            with open(os.path.join(folder, "textures.json")) as f:
-                manifest = json.load(f)
-            tables = {e["sampler"]: _tex(ctx, read_texture(folder, e, "exr"), linear=True)
-                      for e in manifest["textures"]}
+        code, tables = exported_program(ctx, lp, "exr")
         buffers = inputs.buffers
         s = buffers.screen
         self.n_lights = int(np.asarray(inputs.lights.light.kind).shape[0])

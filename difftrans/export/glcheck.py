@@ -218,6 +218,27 @@ class _Pass:
         return imgs
 
 
+def exported_program(ctx, lp: LoadedParams, textures: str = "exr") -> tuple[str, dict]:
+    """Export ``lp`` as GLSL and textures into a temporary folder, as a user would, and load them
+    back: (shader source, {sampler name: GL texture}). ``textures``: read the EXR (float) or the
+    16-bit PNG tables."""
+    with tempfile.TemporaryDirectory(prefix="difftrans-glsl-") as folder:
+        export_loaded(lp, "glsl", folder)
+        export_loaded(lp, "textures", folder)
+        with open(os.path.join(folder, shader_filename(lp.name, "glsl"))) as f:
+            code = f.read()
+        with open(os.path.join(folder, "textures.json")) as f:
+            manifest = json.load(f)
+        tables = {}
+        for e in manifest["textures"]:
+            if textures == "exr":
+                tables[e["sampler"]] = _tex(ctx, read_texture(folder, e, "exr"), linear=True)
+            else:
+                tables[e["sampler"]] = _tex(ctx, read_png16(os.path.join(folder, e["png"]))[..., :3],
+                                            linear=True, dtype="nu2")
+    return code, tables
+
+
 def _tex(ctx, arr, *, flip=False, linear=False, dtype="f4"):
     """A 2D texture from [H, W] or [H, W, C]; ``flip``: upload bottom row first (GL's row 0)."""
     import moderngl
@@ -361,20 +382,7 @@ def check_model(lp: LoadedParams, inputs, light_index: int = 0, *, textures: str
     ctx = gl_context()
     buffers = inputs.buffers
     light = jax.tree.map(lambda x: x[light_index], inputs.lights)
-    with tempfile.TemporaryDirectory(prefix="difftrans-glcheck-") as folder:
-        export_loaded(lp, "glsl", folder)
-        export_loaded(lp, "textures", folder)
-        with open(os.path.join(folder, shader_filename(lp.name, "glsl"))) as f:
-            code = f.read()
-        with open(os.path.join(folder, "textures.json")) as f:
-            manifest = json.load(f)
-        tables = {}
-        for e in manifest["textures"]:
-            if textures == "exr":
-                tables[e["sampler"]] = _tex(ctx, read_texture(folder, e, "exr"), linear=True)
-            else:
-                tables[e["sampler"]] = _tex(ctx, read_png16(os.path.join(folder, e["png"]))[..., :3],
-                                            linear=True, dtype="nu2")
+    code, tables = exported_program(ctx, lp, textures)
 
     needs_depth = any(t.name == "transmission" for t in lp.model.terms)
     if needs_depth and light.depth_map is None:
