@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from ..export.glcheck import _Pass
+
 __all__ = ["gl_available", "GLTimer", "time_glsl"]
 
 
@@ -33,43 +35,28 @@ def gl_available() -> tuple[bool, str]:
         return False, f"{type(exc).__name__}: {exc}"
 
 
-class _Prog:
-    """A compiled harness program whose samplers keep fixed texture units (re-bindable per light)."""
+class _Prog(_Pass):
+    """A compiled harness program whose samplers keep fixed texture units (re-bindable per light,
+    without the growing texture list of :class:`~difftrans.export.glcheck._Pass`)."""
 
     def __init__(self, ctx, code: str, main: str, lut_float: bool):
-        from ..export.glcheck import _Pass
-
-        self.p = _Pass(ctx, code, main, lut_float)
+        super().__init__(ctx, code, main, lut_float)
         self.units: dict[str, int] = {}
 
-    def set(self, name, value):
-        self.p.set(name, value)
-
     def bind(self, name: str, tex):
-        if not self.p.has(name):
+        if not self.has(name):
             return
         if name not in self.units:
             self.units[name] = len(self.units)
-            self.p.prog[name].value = self.units[name]
+            self.prog[name].value = self.units[name]
         tex.use(location=self.units[name])
 
     def use_all(self, textures: dict):
         for name, tex in textures.items():
             self.bind(name, tex)
 
-    def light(self, la):
-        self.p.light(la)
-
-    def light_map(self, prefix: str, lm, tex: dict):
-        self.bind(f"dt_{prefix}_map", tex["depth"])
-        if "normal" in tex:
-            self.bind(f"dt_{prefix}_normal", tex["normal"])
-        self.set(f"dt_{prefix}_view_proj", np.asarray(lm.view_proj, np.float32))
-        for f in ("origin", "axis", "ortho", "far"):
-            self.set(f"dt_{prefix}_{f}", np.asarray(getattr(lm, f), np.float32))
-
     def draw(self):
-        self.p.vao.render(vertices=3)
+        self.vao.render(vertices=3)
 
 
 class GLTimer:
