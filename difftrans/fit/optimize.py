@@ -131,17 +131,20 @@ def _solver_loop(solver, x0, data, value_of, *, steps: int, tol: float, patience
     (the objective at the new iterate) and stopping on convergence."""
     traces = [0]
 
-    def update(x, state, data):
-        traces[0] += 1
+    def step(x, state, data):
         x, state = solver.update(x, state, data)
         return x, _strong(state)
+
+    def update(x, state, data):
+        traces[0] += 1
+        return step(x, state, data)
 
     # jitted: run op by op, init_state (the objective and its gradient at x0) compiles every
     # primitive separately, seconds per fit
     state = _strong(jax.jit(solver.init_state)(x0, data))
     # the initial state must carry the dtypes the update returns (jaxopt's LM starts
     # increase_factor as an int and returns a float), else the second step retraces
-    out = jax.eval_shape(lambda x, st, d: _strong(solver.update(x, st, d)[1]), x0, state, data)
+    out = jax.eval_shape(step, x0, state, data)[1]
     state = jax.tree.map(lambda a, s: jnp.asarray(a, s.dtype), state, out)
     update = jax.jit(update)
     x = x0
