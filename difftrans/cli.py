@@ -251,7 +251,9 @@ def study(out: OutOpt = "out/study",
           every_material: Annotated[bool, typer.Option(help="every material on every scene (default: all on skin_sphere, six on the other scenes)")] = False,
           case: Annotated[list[str] | None, typer.Option(help="only these claim cases, SCENE/MATERIAL (repeat; e.g. skin_sphere/skin1)")] = None,
           scene: Annotated[list[str] | None, typer.Option(help="the object scenes (repeat; the first gets every --material)")] = None,
-          family: Annotated[list[str] | None, typer.Option(help="only these model families (repeat; registry names, e.g. lut)")] = None):
+          family: Annotated[list[str] | None, typer.Option(help="only these model families (repeat; registry names, e.g. lut)")] = None,
+          every_family: Annotated[bool, typer.Option(help="fit every family on the other shapes too (default: the slowest three only on the sphere)")] = False,
+          report_only: Annotated[bool, typer.Option(help="run nothing: write the table, charts and RESULTS.md from the finished tasks")] = False):
     """Run (or resume) the sweep; write results.csv/.parquet/.json, charts/ and RESULTS.md."""
     from dataclasses import replace
 
@@ -277,13 +279,15 @@ def study(out: OutOpt = "out/study",
         cfg = replace(cfg, scenes=tuple(scene))
     if family:
         cfg = replace(cfg, families=tuple(family))
+    if every_family:
+        cfg = replace(cfg, shape_families=None)
     flags = {"materials": "--material", "workers": "--workers", "only": "--only", "res": "--res",
              "score_spp": "--score-spp", "scheduler": "--scheduler", "only_cases": "--case",
              "scenes": "--scene", "families": "--family"}
     _environment()
     check_output_folder(out)
     try:
-        info = run_study(out, cfg, workers=workers, scheduler=scheduler, only=only)
+        info = run_study(out, cfg, workers=workers, scheduler=scheduler, only=only, report_only=report_only)
     except ValueError as exc:
         raise _flagged(exc, flags) from None
     typer.echo(f"{info['tasks']} tasks ({info['done']} cached, {info['computed']} computed, "

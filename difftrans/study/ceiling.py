@@ -22,6 +22,16 @@ and view-ray thickness over the prior's thickness scale, curvature × radius, lo
 Fog scenes (:func:`fog_features`): bases L0 (the backdrop) and E at the middle of the fog
 segment; geometric features the view thickness, v·l and whether the ray meets the fog.
 
+**Stacking.** The bases also take the images of the case's best cross-validated tricks
+(:class:`Stacked`, ``StudyConfig.stack`` of them, each fold with the parameters that fold fitted),
+and the network starts from the best one alone (coefficient π on its basis, every other basis
+at softplus(−8)). The regressor can then draw each of those tricks exactly, so it is a superset
+of them and of every blend of them with the passes; without this it was below the best trick in
+every case of the medium sweep (per-pixel features miss what a fitted trick encodes, e.g. the
+lut's table over n·l and thickness learnt from all training lights at once) and bounded
+nothing. Training still moves only by the training lights' loss, so it can overfit them and end
+below its start on held-out lights; the report says where.
+
 The network is small on purpose: measured on skin_sphere/skin1 at 128² (its 9 lights, 4 folds), 32
 or 64 units per layer, or fewer steps, fit the training lights and extrapolate badly to a held-out
 back light (look 0.66–0.70, below the best trick's 0.79), while 3 × 16 units and 3000 steps reach
@@ -46,7 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["CEILING_PASSES", "Features", "object_features", "fog_features", "scene_features",
-           "RegressorConfig", "fit_regressor", "predict", "cross_validated_images"]
+           "RegressorConfig", "fit_regressor", "predict", "cross_validated_images", "Stacked",
+           "with_bases"]
 
 #: passes the object features read (built once with the candidates' passes)
 CEILING_PASSES = frozenset({"screen", "curvature", "depth_map", "shadow_map", "uv", "local_thickness",
@@ -205,17 +216,24 @@ class RegressorConfig:
     lr: float = 1e-2
     pixels: int = 20000
     seed: int = 0
+    checkpoints: int = 6  # evenly spaced training lengths the inner validation chooses among
+    inner: bool = True    # choose the training length on training lights held out of the fold's fit
 
 
-def _init(key, n_in: int, n_out: int, cfg: RegressorConfig):
+def _init(key, n_in: int, n_out: int, cfg: RegressorConfig, start_basis: int | None = None):
     sizes = [n_in] + [cfg.hidden] * cfg.layers + [n_out]
     params = []
     for a, b in zip(sizes[:-1], sizes[1:], strict=True):
         key, sub = jax.random.split(key)
         params.append((jax.random.normal(sub, (a, b)) * np.sqrt(1.0 / a), jnp.zeros(b)))
-    # start near "a little of each basis": softplus(−2) ≈ 0.13
     w, _ = params[-1]
-    params[-1] = (w * 0.1, jnp.full(n_out, -2.0))
+    if start_basis is None:  # start near "a little of each basis": softplus(−2) ≈ 0.13
+        bias = jnp.full(n_out, -2.0)
+        w = w * 0.1
+    else:  # start at that basis alone (coefficient π: exactly the stacked trick's own image)
+        bias = jnp.full((n_out // 3, 3), -8.0).at[start_basis].set(float(np.log(np.expm1(np.pi))))
+        bias, w = bias.reshape(-1), jnp.zeros_like(w)
+    params[-1] = (w, bias)
     return params
 
 
@@ -235,7 +253,9 @@ def _trainer(cfg: RegressorConfig, loss: str):
 
     from ..fit.losses import encode
 
-    opt = optax.adam(optax.cosine_decay_schedule(cfg.lr, cfg.steps))
+    n_ck = max(1, int(cfg.checkpoints))
+    seg = -(-int(cfg.steps) // n_ck)  # steps per checkpoint (the run is n_ck · seg steps)
+    opt = optax.adam(optax.cosine_decay_schedule(cfg.lr, seg * n_ck))
 
     def objective(params, x, bases, target, weight, exposure, stats):
         pred = _apply(params, x, bases, stats)
@@ -252,19 +272,36 @@ def _trainer(cfg: RegressorConfig, loss: str):
             upd, s = opt.update(g, s, p)
             return (optax.apply_updates(p, upd), s), v
 
-        (params, _), losses = jax.lax.scan(step, (params, state), None, length=cfg.steps)
-        return params, losses
+        def segment(carry, _):
+            carry, v = jax.lax.scan(step, carry, None, length=seg)
+            return carry, (carry[0], v)
+
+        (params, _), (ckpts, losses) = jax.lax.scan(segment, (params, state), None, length=n_ck)
+        return params, losses.reshape(-1), ckpts
 
     return run
 
 
+def _loss(params, stats, feats: Features, targets, weight, light_idx, exposure: float, loss: str) -> float:
+    """The training objective's value on every weighted pixel of the lights ``light_idx``."""
+    from ..fit.losses import encode
+
+    pred = jnp.asarray(predict(params, stats, feats, light_idx))
+    w = jnp.broadcast_to(jnp.asarray(weight, jnp.float32), pred.shape[:3])[..., None]
+    r = encode(pred, loss, exposure) - encode(jnp.asarray(targets, jnp.float32), loss, exposure)
+    return float(jnp.sum(w * r * r) / jnp.maximum(jnp.sum(w) * 3.0, 1e-12))
+
+
 def fit_regressor(feats: Features, targets: np.ndarray, weight: np.ndarray, light_idx,
-                  exposure: float, cfg: RegressorConfig = RegressorConfig(), loss: str = "log"):
-    """Train on the lights ``light_idx`` of ``feats`` against ``targets`` [len(light_idx), H, W, 3].
+                  exposure: float, cfg: RegressorConfig = RegressorConfig(), loss: str = "log",
+                  start_basis: int | None = None):
+    """Train on the lights ``light_idx`` of ``feats`` against ``targets`` [len(light_idx), H, W, 3];
+    ``start_basis``: start from that basis alone (a stacked trick), not a little of each.
 
     Returns:
-        (params, stats, losses): the MLP, the input standardisation (mean, scale and the
-        training range its inputs are clamped to) and the loss per step.
+        (params, stats, losses, path): the MLP, the input standardisation (mean, scale and the
+        training range its inputs are clamped to), the loss per step, and the MLP at the start
+        and at each of ``cfg.checkpoints`` evenly spaced steps (``path[-1]`` is ``params``).
     """
     x_all = feats.inputs()[list(light_idx)]
     bases = feats.bases[list(light_idx)]
@@ -281,11 +318,13 @@ def fit_regressor(feats: Features, targets: np.ndarray, weight: np.ndarray, ligh
     ww = w.reshape(-1)[sel]
     mu, sd = x.mean(0), x.std(0) + 1e-3
     stats = tuple(jnp.asarray(a) for a in (mu, sd, x.min(0), x.max(0)))
-    params = _init(jax.random.PRNGKey(cfg.seed), x.shape[-1], bases.shape[-2] * 3, cfg)
+    params = _init(jax.random.PRNGKey(cfg.seed), x.shape[-1], bases.shape[-2] * 3, cfg, start_basis)
     run = _trainer(cfg, loss)
-    params, losses = run(params, jnp.asarray(x), jnp.asarray(bb), jnp.asarray(y), jnp.asarray(ww),
-                         jnp.asarray(exposure, jnp.float32), stats)
-    return params, stats, np.asarray(losses)
+    start = params
+    params, losses, ckpts = run(params, jnp.asarray(x), jnp.asarray(bb), jnp.asarray(y), jnp.asarray(ww),
+                                jnp.asarray(exposure, jnp.float32), stats)
+    path = [start] + [jax.tree_util.tree_map(lambda a, i=i: a[i], ckpts) for i in range(int(cfg.checkpoints))]
+    return params, stats, np.asarray(losses), path
 
 
 def predict(params, stats, feats: Features, light_idx=None) -> np.ndarray:
@@ -296,15 +335,47 @@ def predict(params, stats, feats: Features, light_idx=None) -> np.ndarray:
     return np.asarray(out) * feats.mask[None, ..., None]
 
 
+def with_bases(feats: Features, extra: np.ndarray, names) -> Features:
+    """``feats`` with the radiance-like bases ``extra`` [L, H, W, K, 3] appended (named ``names``)."""
+    extra = np.asarray(extra, np.float32) * feats.mask[None, ..., None, None]
+    return Features(np.concatenate([feats.bases, extra], axis=-2), feats.geometry,
+                    (tuple(feats.names[0]) + tuple(names), feats.names[1]), feats.mask)
+
+
+@dataclass(frozen=True)
+class Stacked:
+    """A fitted trick whose images join the regressor's bases (stacking): ``render(fold, view)``
+    gives [L, H, W, 3] for every light of the view (``"fit"`` or ``"score"``) with the parameters
+    that fold fitted on its training lights only, so no held-out light leaks into the bases."""
+
+    name: str
+    render: object  # (fold index, "fit" | "score") -> [L, H, W, 3]
+
+
 def cross_validated_images(train_feats: Features, train_names, targets: np.ndarray, weight,
                            exposure: float, folds, score_feats: Features, score_names,
-                           cfg: RegressorConfig = RegressorConfig()) -> tuple[np.ndarray, float]:
+                           cfg: RegressorConfig = RegressorConfig(),
+                           stacked: tuple = (), chosen: list | None = None) -> tuple[np.ndarray, float]:
     """Every scored light predicted by the regressor trained on its fold's training lights.
 
     Args:
         train_feats / train_names: features of the training view (``targets`` in that order).
         folds: (training lights, held-out lights) pairs, as :attr:`FitData.folds`.
         score_feats / score_names: the scored view's features (may be another resolution).
+        stacked: :class:`Stacked` tricks whose fold images are added as bases, fold by fold
+            (the regressor can then draw each of them exactly, a constant coefficient π on its
+            basis, and is at least as flexible as the best of them); it starts from the first
+            (the best trick's image) and training moves away from it only where that lowers the
+            training lights' loss.
+        chosen: if a list, each fold's chosen checkpoint is appended (0: the start, i: after
+            i/``cfg.checkpoints`` of the steps).
+
+    With ``cfg.inner`` (and at least 3 training lights), each fold first trains on two thirds of
+    its training lights, keeps the checkpoint (the start included) with the lowest loss on the
+    remaining third, then trains on all of them and takes that same checkpoint: early stopping
+    that never sees a held-out light. The stacked tricks were fitted on all the fold's training
+    lights, so the start looks better on that third than it would held out, which leans the choice
+    towards the start (towards the best trick), not towards overfitting.
 
     Returns:
         ([len(score_names), H, W, 3] images, training seconds).
@@ -313,9 +384,27 @@ def cross_validated_images(train_feats: Features, train_names, targets: np.ndarr
 
     out = np.zeros(score_feats.bases.shape[:3] + (3,), np.float32)
     t0 = time.perf_counter()
-    for train, held in folds:
+    for fi, (train, held) in enumerate(folds):
+        tf, sf = train_feats, score_feats
+        if stacked:
+            names = [t.name for t in stacked]
+            tf = with_bases(train_feats, np.stack([t.render(fi, "fit") for t in stacked], -2), names)
+            sf = with_bases(score_feats, np.stack([t.render(fi, "score") for t in stacked], -2), names)
         idx = [train_names.index(n) for n in train]
-        params, stats, _ = fit_regressor(train_feats, np.asarray(targets)[idx], weight, idx, exposure, cfg)
+        start = train_feats.bases.shape[-2] if stacked else None  # the best stacked trick
+        k = -1
+        if cfg.inner and len(idx) >= 3:  # the training length, chosen on training lights alone
+            val = idx[1::3]
+            fit_idx = [i for i in idx if i not in val]
+            _, st, _, path = fit_regressor(tf, np.asarray(targets)[fit_idx], weight, fit_idx, exposure,
+                                           cfg, start_basis=start)
+            k = int(np.argmin([_loss(pp, st, tf, np.asarray(targets)[val], weight, val, exposure, "log")
+                               for pp in path]))
+        _, stats, _, path = fit_regressor(tf, np.asarray(targets)[idx], weight, idx, exposure, cfg,
+                                          start_basis=start)
+        params = path[k]
+        if chosen is not None:
+            chosen.append(k if k >= 0 else len(path) - 1)
         sidx = [score_names.index(n) for n in held]
-        out[sidx] = predict(params, stats, score_feats, sidx)
+        out[sidx] = predict(params, stats, sf, sidx)
     return out, time.perf_counter() - t0

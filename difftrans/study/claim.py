@@ -14,7 +14,8 @@ until the look score's interval is ±``target`` per light, or stops shrinking, o
 3. **Oracle** (capacity vs generalisation): each family's best cross-validated candidate fitted on
    each scored light by itself and scored there (:func:`~difftrans.study.cases.oracle_fit`).
 4. **Input ceiling** (:mod:`difftrans.study.ceiling`): the per-pixel regressor over the union of
-   the passes, on the same folds and scorer.
+   the passes and the images of the ``stack`` best cross-validated tricks (per fold, with that
+   fold's parameters), on the same folds and scorer.
 5. **Mitsuba's spp sweep**: the path tracer's own images at a few spp (prefixes of the training
    stream, independent of the references) scored the same way, with its measured time per
    sample (from the reference stream's render seconds), so a trick's error has an equal-error spp.
@@ -41,6 +42,19 @@ BASELINE_MODEL = "lambert"
 
 def _iv(prefix: str, iv) -> dict:
     return {prefix: float(iv.estimate), f"{prefix}_lo": float(iv.low), f"{prefix}_hi": float(iv.high)}
+
+
+def _stacked(model, fold_params, fd, sd, name: str):
+    """The trick ``model`` as a stacked basis of the input ceiling: fold ``i``'s parameters
+    (fitted on that fold's training lights) rendered for every light of the fit or score view."""
+    from ..fit.fitting import render_named
+    from .ceiling import Stacked
+
+    def render(i: int, view: str):
+        d = fd if view == "fit" else sd
+        return render_named(model, fold_params[i], d.inputs, d.inputs.light_names)
+
+    return Stacked(name, render)
 
 
 def score_row(scorer, scores, lambert) -> dict:
@@ -208,12 +222,19 @@ def claim(p: dict) -> list[dict]:
         rcfg = C.RegressorConfig(**p.get("regressor", {}))
         f_feats = C.scene_features(fd.scene, fd.inputs, sd.prior)
         s_feats = f_feats if fd is sd else C.scene_features(sd.scene, sd.inputs, sd.prior)
+        ranked = sorted((c for c in cands if c.label not in is_base),
+                        key=lambda c: fits[c.label].scores.sums["d_lab"].mean())
+        stacked = tuple(_stacked(build(c, sc, sd.prior), fits[c.label].fold_params, fd, sd, c.label)
+                        for c in ranked[:int(p.get("stack", 2))])
         imgs, ceiling_seconds = C.cross_validated_images(
             f_feats, list(fd.inputs.light_names), fd.targets, fd.weight, fd.exposure, fd.folds,
-            s_feats, list(sd.scorer.lights), rcfg)
-        rows.append({**base, "experiment": "input_ceiling", "model": "input ceiling (MLP)",
+            s_feats, list(sd.scorer.lights), rcfg, stacked)
+        label = "input ceiling (MLP" + (" + " + ", ".join(t.name for t in stacked) if stacked else "") + ")"
+        rows.append({**base, "experiment": "input_ceiling", "model": label,
                      "family": "regressor", **score_row(scorer, scorer.score(imgs), lam.scores),
-                     "n_features": int(f_feats.inputs().shape[-1]), "n_bases": int(f_feats.bases.shape[-2]),
+                     "n_features": int(f_feats.inputs().shape[-1]) + len(stacked),
+                     "n_bases": int(f_feats.bases.shape[-2]) + len(stacked),
+                     "stacked": "; ".join(t.name for t in stacked),
                      "features": "; ".join(f_feats.names[1] + f_feats.names[0]),
                      "ceiling_seconds": ceiling_seconds})
 

@@ -126,15 +126,17 @@ def moonshot(tricks, cost: dict, scene: str, input_ceiling: dict) -> dict:
     """The cheapest trick (by JAX ms per frame, else the candidate order) whose look interval's
     lower bound is ≥ 0.9; else the best trick and how far short its look is; and whether the
     input ceiling allows 0.9 (``allows``: True when the regressor's interval reaches 0.9; False
-    when it stays below 0.9 while the regressor is at least as good as the best trick, so that it
-    bounds the tricks; None when it is below the best trick: no bound there, or no regressor)."""
+    when it stays below 0.9 while the regressor is at least as good as the best trick (the upper
+    bound of its interval at or above the best trick's look: not measurably worse), so that it
+    bounds the tricks; None when it is measurably below the best trick: no bound there, or no
+    regressor)."""
     t = tricks.copy()
     t["_ms"] = [cost.get((scene, m), {}).get("jax_ms", np.nan) for m in t["model"]]
     t["_order"] = t["_ms"].fillna(np.inf) if t["_ms"].notna().any() else t.get("auto_rank", 0)
     ok = t[t["look_lo"].astype(float) >= THRESHOLD].sort_values(["_order", "auto_rank"])
     hi = float(input_ceiling.get("look_hi", np.nan))
     best_look = float(t.loc[t["de"].astype(float).idxmin(), "look"])
-    bounds = np.isfinite(hi) and float(input_ceiling.get("look", np.nan)) >= best_look
+    bounds = np.isfinite(hi) and hi >= best_look
     allows = True if np.isfinite(hi) and hi >= THRESHOLD else (False if bounds else None)
     if len(ok):
         r = ok.iloc[0]
@@ -177,14 +179,15 @@ def conclusion(summary: list[dict]) -> str:
         if ic:
             ic_reach = [s for s in ic if s["input_ceiling_lo"] >= THRESHOLD]
             below = [s for s in ic if s["moonshot"]["allows"] is False]
-            loose = [s for s in ic if s["input_ceiling"] < s["look"]]
+            loose = [s for s in ic if s["moonshot"]["allows"] is None]
             parts.append(
-                f"The input ceiling (a per-pixel regressor over the union of the passes, cross-validated "
-                f"the same way) reaches 0.9 in {len(ic_reach)} of {len(ic)} cases (median "
+                f"The input ceiling (a per-pixel regressor over the union of the passes and the best "
+                f"tricks' images, cross-validated the same way) reaches 0.9 in {len(ic_reach)} of {len(ic)} cases (median "
                 f"{np.nanmedian([s['input_ceiling'] for s in ic]):.2f}); in {len(below)} its whole "
-                "interval is below 0.9 while it is at least as good as every trick, so no trick built "
-                "from these inputs reaches 90 % there"
-                + (f"; in {len(loose)} the regressor falls below the best trick and bounds nothing."
+                "interval is below 0.9 while it is at least as good as every trick (its upper bound at "
+                "or above the best trick's look), so no trick built from these inputs was found to reach "
+                "90 % there"
+                + (f"; in {len(loose)} the regressor is measurably below the best trick and bounds nothing."
                    if loose else "."))
         gaps = [s["oracle_gap"] for s in obj if np.isfinite(s["oracle_gap"])]
         if gaps:
@@ -324,6 +327,14 @@ def _setup_lines(table, cfg) -> list[str]:
         f"{cfg.per_family if cfg.per_family else 'all'} per family, cheapest first; a family without "
         "`auto` candidates at its defaults): " + " | ".join(cands) + ".",
     ]
+    shape = getattr(cfg, "shape_families", None)
+    if shape is not None and len(cfg.scenes) > 1:
+        left = [f.name for f in families("object", cfg.per_family, cfg.families) if f.name not in shape]
+        if left:
+            lines.append(f"* **On the other shapes** ({', '.join(cfg.scenes[1:])}) the sweep leaves out "
+                         f"{', '.join(left)} to fit its budget (the slowest-fitting families, weak on the "
+                         "sphere: see `StudyConfig.shape_families`); the sphere, the dielectric and the fog "
+                         "cases fit every family.")
     if c is not None and len(c):
         lines.append(f"* {c['case'].nunique()} cases; rows per experiment: "
                      + ", ".join(f"{k} {v}" for k, v in table["experiment"].value_counts().items()) + ".")
@@ -450,8 +461,44 @@ def _cost_lines(table) -> list[str]:
     return lines
 
 
+def sweep_status(table, planned: list) -> list[str]:
+    """Lines on how much of the planned sweep the rows cover: finished tasks per kind, the claim
+    cases still to run and their cost extrapolated from the finished tasks' median seconds."""
+    key = "task" if "task" in table else None
+    done = set(table[key]) if key and not table.empty else set()
+    kinds: dict[str, list[int]] = {}
+    for t in planned:
+        kinds.setdefault(t.kind, [0, 0])
+        kinds[t.kind][1] += 1
+        kinds[t.kind][0] += t.key in done
+    n_done, n_all = sum(v[0] for v in kinds.values()), sum(v[1] for v in kinds.values())
+    if n_done == n_all:
+        return [f"Every one of the sweep's {n_all} tasks is finished."]
+    per_kind = {}
+    if key and "task_seconds" in table and not table.empty:
+        first = table.drop_duplicates(subset=[key])
+        kind_of = {t.key: t.kind for t in planned}
+        per_kind = first.assign(_kind=first[key].map(kind_of)).groupby("_kind")["task_seconds"].median().to_dict()
+    todo = [t for t in planned if t.key not in done]
+    known = [t for t in todo if t.kind in per_kind]
+    est = sum(float(per_kind[t.kind]) for t in known)
+    missing = [f"{t.params.get('scene')}/{t.params.get('material') or 'fog'}" for t in todo if t.kind == "claim"]
+    lines = [f"**This sweep is not finished**: {n_done} of its {n_all} tasks are ("
+             + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in kinds.items()) + "); every table below covers "
+             "the finished tasks only."]
+    if known:
+        unknown = len(todo) - len(known)
+        lines.append(f"{len(known)} of the {len(todo)} remaining tasks cost about {est / 3600:.2f} h of task "
+                     "time by the median of the finished tasks of their kind (summed over tasks; parallel "
+                     "workers overlap)" + (f"; {unknown} more are of kinds with no finished task yet" if unknown
+                                           else "") + ". Rerun the command above to resume.")
+    if missing:
+        lines.append("Claim cases still to run: " + ", ".join(missing) + ".")
+    return lines
+
+
 def write_results_md(table, out: str, cfg, chart_files: list[str], failed: list,
-                     command: str | None = None) -> str:
+                     command: str | None = None, status: list[str] | None = None) -> str:
     from .. import imageio
 
     summary = claim_summary(table) if not table.empty else []
@@ -473,6 +520,7 @@ def write_results_md(table, out: str, cfg, chart_files: list[str], failed: list,
         f"Generated by `{cmd}` on {date.today()} ({platform.machine()}, {os.cpu_count()} CPU cores) "
         "from the rows of `results.csv` in this folder (every number below is read from it).", "",
         *_setup_lines(table, cfg), "",
+        *[x for line in (status or []) for x in (line, "")],
         "## Conclusion", "", conclusion(summary), "",
         "## 1. The claim table", "", *_claim_lines(summary), "",
         *img("claim_look.png", "best look per case"),
@@ -484,7 +532,8 @@ def write_results_md(table, out: str, cfg, chart_files: list[str], failed: list,
         "## 3. The input ceiling and the moonshot row", "",
         "The input ceiling is a per-pixel regressor (an MLP over the union of the passes: n·l, v·l, n·v, "
         "shadow, depth-map and view thickness, curvature, local thickness, irradiance blurred at 0.5–8 mm "
-        "in texture and screen space) trained on each fold's training lights and scored on its held-out "
+        "in texture and screen space, and the images of the case's best cross-validated tricks, stacked "
+        "as bases that it starts from) trained on each fold's training lights and scored on its held-out "
         "ones like the tricks (`difftrans/study/ceiling.py`). Where its interval stays below 0.9, no trick "
         "reading these inputs reaches 90 % — provided the regressor is at least as good as the best trick "
         "there (where it is not, it bounds nothing and the row says so). The moonshot is the cheapest trick "

@@ -58,7 +58,13 @@ class StudyConfig:
         per_family: study candidates per model family (the registry's quick list, cheapest
             first; None: all of them).
         families: restrict the families (registry model names; None: every registered one).
+        shape_families: the families fitted on the cases off ``scenes[0]`` (the other shapes;
+            None: the same as on the sphere). The default leaves out the three slowest-fitting
+            families (tsd, tsd_tsm, ssss: 58 % of the fit seconds of the medium sweep, cross-
+            validated looks 0.13–0.31 on the sphere) so that the sweep fits its budget.
         oracle / ceiling: run the oracle fits and the input-ceiling regressor.
+        stack: how many of the best cross-validated tricks join the input ceiling's bases (their
+            images per fold), so that the ceiling can draw each of them and is a bound on them.
         mitsuba_spp: Mitsuba's spp sweep per case (prefixes of the training stream).
         cost_res: the cost table's resolution (ms per frame at cost_res²).
         only_cases: restrict the claim cases (and the cost tasks to their scenes) to these
@@ -69,21 +75,24 @@ class StudyConfig:
     quick: bool = False
     medium: bool = False  # the failure modes on the quick sweep's few scenes and settings, at real sizes
     res: tuple = (128, 128)
-    fit_res: int = 64
+    fit_res: int = 32
     spp: int = 32
-    score_spp: int = 4096
-    min_score_spp: int = 256
+    score_spp: int = 1024
+    min_score_spp: int = 64
     target: float = 0.02
-    steps: int = 300
+    steps: int = 200
     shadow_res: int = 512
-    uv_res: int = 128
+    uv_res: int = 64
     folds: int = 4
     per_family: int | None = 1
     families: tuple | None = None
+    shape_families: tuple | None = ("lambert", "wrap", "filament", "twosided", "depthmap", "preintegrated",
+                                    "lut", "transmittance", "localthickness", "combined")
     oracle: bool = True
     ceiling: bool = True
     mitsuba_spp: tuple = (1, 4, 16)
     regressor: tuple = ()  # RegressorConfig overrides as (key, value) pairs
+    stack: int = 2  # the best cross-validated tricks whose fold images join the input ceiling's bases
     cost_res: int = 512
     materials: tuple | None = None  # None: every Jensen preset (on scenes[0])
     other_materials: tuple | None = ("skin1", "skin2", "marble", "ketchup", "apple", "wholemilk")
@@ -92,9 +101,9 @@ class StudyConfig:
     dielectric_materials: tuple = ("marble", "skin1")
     fog_scene: str | None = "fog_volume"
     only_cases: tuple | None = None  # "scene/material" strings: only these claim cases
-    failure_res: int = 64
-    failure_score_spp: int = 1024
-    failure_steps: int = 200
+    failure_res: int = 32
+    failure_score_spp: int = 256
+    failure_steps: int = 100
     rr_material: str = "marble"
 
     @staticmethod
@@ -105,7 +114,7 @@ class StudyConfig:
                            regressor=(("steps", 60), ("hidden", 16), ("pixels", 2000)), cost_res=32,
                            materials=("skin1",), other_materials=None, scenes=("skin_sphere",),
                            dielectric_scene=None, failure_res=16, failure_score_spp=32,
-                           failure_steps=15)
+                           failure_steps=15, shape_families=None)
 
     @staticmethod
     def medium_config() -> StudyConfig:
@@ -116,7 +125,7 @@ class StudyConfig:
                            min_score_spp=256, steps=200, shadow_res=256, uv_res=64, folds=4,
                            mitsuba_spp=(1, 4, 16), cost_res=256, materials=("skin1", "marble", "skimmilk"),
                            other_materials=None, scenes=("skin_sphere",), dielectric_scene=None,
-                           failure_res=32, failure_score_spp=256, failure_steps=100)
+                           failure_res=32, failure_score_spp=256, failure_steps=100, shape_families=None)
 
     def claim_params(self) -> dict:
         return {"res": min(self.res), "fit_res": self.fit_res, "spp": self.spp,
@@ -125,7 +134,7 @@ class StudyConfig:
                 "uv_res": self.uv_res, "folds": self.folds, "per_family": self.per_family,
                 "families": list(self.families) if self.families else None, "oracle": self.oracle,
                 "ceiling": self.ceiling, "mitsuba_spp": list(self.mitsuba_spp),
-                "regressor": dict(self.regressor), "cost_res": self.cost_res}
+                "regressor": dict(self.regressor), "stack": self.stack, "cost_res": self.cost_res}
 
     def failure_params(self) -> dict:
         return {"res": self.failure_res, "spp": self.spp, "score_spp": self.failure_score_spp,
@@ -167,6 +176,8 @@ class StudyConfig:
             parts += [f"--scene {sc}" for sc in self.scenes]
         if self.families != base.families:
             parts += [f"--family {f}" for f in (self.families or ())]
+        if self.shape_families is None and base.shape_families is not None:
+            parts.append("--every-family")
         parts += [f"--only {k}" for k in (only or ())]
         return " ".join(parts)
 
@@ -175,8 +186,9 @@ def plan(cfg: StudyConfig) -> list[Task]:
     """Every task of the sweep, in a sensible order (the claim table first)."""
     q = cfg.quick  # tiny settings lists
     few = cfg.quick or cfg.medium  # the failure modes on few scenes
-    cp = cfg.claim_params()
-    tasks = [Task("claim", {**cp, "scene": s, "material": m, "quick": cfg.quick}) for s, m in cfg.cases()]
+    claims = _claim_tasks(cfg)
+    n_first = _first_round(cfg)
+    tasks, later = claims[:n_first], claims[n_first:]
     scenes = list(dict.fromkeys(s for s, _ in cfg.cases()))
     for s in scenes:  # the cost table of every scene with a claim case
         tasks.append(Task("cost", {"scene": s, "material": "", "res": cfg.cost_res,
@@ -231,7 +243,41 @@ def plan(cfg: StudyConfig) -> list[Task]:
     for fam in (fams[1:2] if few else fams):
         tasks.append(Task("restarts", {**fp, "scene": first, "material": "skin1", "family": fam,
                                        "restarts": 2 if q else 3, "folds": 2}))
-    return tasks
+    return tasks + later
+
+
+def _case_families(cfg: StudyConfig, scene: str) -> list | None:
+    """The families fitted on ``scene``'s claim cases (see :attr:`StudyConfig.shape_families`)."""
+    fams = list(cfg.families) if cfg.families else None
+    if scene == cfg.scenes[0] or scene in (cfg.dielectric_scene, cfg.fog_scene) or cfg.shape_families is None:
+        return fams
+    keep = [f for f in (fams or cfg.shape_families) if f in cfg.shape_families]
+    return keep or fams
+
+
+def _claim_tasks(cfg: StudyConfig) -> list[Task]:
+    """The claim tasks in the order they run: round-robin over the scenes (sphere, the other
+    shapes, the dielectric, the fog), so that an interrupted sweep has covered every scene."""
+    cp = cfg.claim_params()
+    by_scene: dict[str, list[Task]] = {}
+    for s, m in cfg.cases():
+        by_scene.setdefault(s, []).append(
+            Task("claim", {**cp, "families": _case_families(cfg, s), "scene": s, "material": m,
+                           "quick": cfg.quick}))
+    queues = list(by_scene.values())
+    out = []
+    while any(queues):
+        for qu in queues:
+            if qu:
+                out.append(qu.pop(0))
+    return out
+
+
+def _first_round(cfg: StudyConfig) -> int:
+    """How many claim tasks run before the cost and failure-mode tasks: one per scene (the
+    sphere's first two materials), so that a sweep cut short still reports every experiment."""
+    cases = cfg.cases()
+    return min(len(cases), len({s for s, _ in cases}) + 1)
 
 
 def run_task(task: dict, out: str) -> dict:
@@ -368,13 +414,16 @@ def _check_config(cfg: StudyConfig, workers: int | None) -> None:
 
 
 def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None = None,
-              scheduler: str | None = None, only: list[str] | None = None) -> dict:
+              scheduler: str | None = None, only: list[str] | None = None,
+              report_only: bool = False) -> dict:
     """Run (or resume) the sweep and write the table, charts and RESULTS.md under ``out``.
 
     Args:
         workers: local worker processes (default: 1 per 2 CPU cores; 0 runs in this process).
         scheduler: address of an existing Dask scheduler (``tcp://host:8786``) to run tasks on.
         only: restrict to these experiment kinds.
+        report_only: run nothing; write the table, charts and RESULTS.md from the finished
+            tasks (RESULTS.md then says how much of the sweep they cover and what the rest costs).
 
     Returns:
         {"tasks", "done", "computed", "failed", "table", "results_md", "charts"}.
@@ -393,6 +442,9 @@ def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None =
         tasks = [t for t in tasks if t.kind in only]
     os.makedirs(out, exist_ok=True)
     todo = [t for t in tasks if _done(out, t) is None]
+    n_todo = len(todo)
+    if report_only:
+        todo = []
     if workers is None:
         workers = max(1, (os.cpu_count() or 2) // 2)
     failed = []
@@ -404,7 +456,8 @@ def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None =
     rows = load_rows(out, tasks)
     table = report.write_table(rows, out)
     chart_files = charts.make_charts(table, os.path.join(out, "charts"))
-    md = report.write_results_md(table, out, cfg, chart_files, failed, command=cfg.command(out, only))
-    return {"tasks": len(tasks), "done": len(tasks) - len(todo), "computed": len(todo) - len(failed),
+    md = report.write_results_md(table, out, cfg, chart_files, failed, command=cfg.command(out, only),
+                                 status=report.sweep_status(table, tasks))
+    return {"tasks": len(tasks), "done": len(tasks) - n_todo, "computed": len(todo) - len(failed),
             "failed": failed, "table": os.path.join(out, "results.csv"), "results_md": md,
             "charts": chart_files}

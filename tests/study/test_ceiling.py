@@ -29,7 +29,7 @@ def test_regressor_recovers_a_known_function_on_held_out_lights():
     feats, target = _synthetic()
     train, held = [0, 1, 2, 3], [4]
     cfg = C.RegressorConfig(steps=800, pixels=4000, hidden=32)
-    params, stats, losses = C.fit_regressor(feats, target[train], np.ones((24, 24)), train,
+    params, stats, losses, _ = C.fit_regressor(feats, target[train], np.ones((24, 24)), train,
                                             exposure=1.0 / float(np.percentile(target, 99)), cfg=cfg)
     assert losses[-1] < 0.05 * losses[0]
     pred = C.predict(params, stats, feats, held)
@@ -37,7 +37,7 @@ def test_regressor_recovers_a_known_function_on_held_out_lights():
     assert rel < 0.05, rel
     # a regressor that ignores the geometry (constant coefficients) is far worse: the test can fail
     flat = C.Features(feats.bases, np.zeros_like(feats.geometry), feats.names, feats.mask)
-    p2, s2, _ = C.fit_regressor(flat, target[train], np.ones((24, 24)), train,
+    p2, s2, _, _ = C.fit_regressor(flat, target[train], np.ones((24, 24)), train,
                                 exposure=1.0 / float(np.percentile(target, 99)), cfg=cfg)
     rel2 = np.sqrt(np.mean((C.predict(p2, s2, flat, held) - target[held]) ** 2)) / np.sqrt(
         np.mean(target[held] ** 2))
@@ -54,6 +54,38 @@ def test_cross_validated_images_score_each_light_by_its_fold():
     assert imgs.shape == target.shape and secs > 0
     rel = np.sqrt(np.mean((imgs - target) ** 2)) / np.sqrt(np.mean(target ** 2))
     assert rel < 0.15, rel
+
+
+def test_stacked_trick_starts_the_regressor_at_that_trick_and_folds_see_their_own_images():
+    """A stacked "trick" that already draws the target: before training moves (a vanishing step)
+    the regressor's held-out images equal the trick's (its coefficient starts at π, every other
+    basis near 0); each fold is handed the images of its own fold index; without stacking the
+    same start is far off."""
+    feats, target = _synthetic(n_lights=4)
+    names = ["l0", "l1", "l2", "l3"]
+    folds = ((("l1", "l2", "l3"), ("l0",)), (("l0", "l2", "l3"), ("l1",)),
+             (("l0", "l1", "l3"), ("l2",)), (("l0", "l1", "l2"), ("l3",)))
+    seen = []
+
+    def render(i, view):
+        seen.append((i, view))
+        return target * (1.0 + 0.01 * i)  # fold i's "fitted" images (all lights of the view)
+
+    trick = C.Stacked("perfect", render)
+    cfg = C.RegressorConfig(steps=1, lr=1e-7, pixels=3000)
+    exposure = 1.0 / float(target.max())
+    imgs, _ = C.cross_validated_images(feats, names, target, np.ones((24, 24)), exposure, folds, feats,
+                                       names, cfg, (trick,))
+    assert sorted(seen) == sorted((i, v) for i in range(4) for v in ("fit", "score"))
+    for i in range(4):  # light i is held out by fold i: drawn with fold i's images
+        # the other bases start at softplus(−8) ≈ 3e-4 of theirs: well under 1 %
+        np.testing.assert_allclose(imgs[i], target[i] * (1.0 + 0.01 * i), rtol=1e-2, atol=1e-5)
+    plain, _ = C.cross_validated_images(feats, names, target, np.ones((24, 24)), exposure, folds, feats,
+                                        names, cfg)
+    assert np.abs(plain - target).mean() > 10 * np.abs(imgs - target * 1.0).mean() / 1.02
+    more = C.with_bases(feats, target[..., None, :], ["perfect"])
+    assert more.bases.shape[-2] == feats.bases.shape[-2] + 1 and more.names[0][-1] == "perfect"
+    assert more.inputs().shape[-1] == feats.inputs().shape[-1] + 1
 
 
 @pytest.mark.slow
@@ -83,3 +115,30 @@ def test_object_features_match_numpy(tiny_scene):
     back = f.geometry[0][..., 0] < -0.2
     if back.any():
         assert f.bases[0][back][:, 2 + len(C.UV_SIGMAS_MM) - 1, 0].max() > 0
+
+
+def test_inner_validation_stops_before_the_regressor_overfits():
+    """Training lights whose target has a light-specific pattern that held-out lights lack (noise
+    tied to each training light): the inner validation keeps an early checkpoint, and the held-out
+    error is lower than the fully trained regressor's; ``chosen`` reports each fold's checkpoint."""
+    feats, target = _synthetic(n_lights=6, seed=3)
+    rng = np.random.default_rng(7)
+    noisy = target * np.exp(rng.normal(0, 0.6, target.shape[:3] + (1,))).astype(np.float32)
+    names = [f"l{i}" for i in range(6)]
+    folds = tuple((tuple(n for n in names if n != h), (h,)) for h in names)
+    ex = 1.0 / float(target.max())
+    # few features for many free parameters: a regressor that memorises the noise
+    cfg = C.RegressorConfig(steps=1200, pixels=4000, hidden=48, lr=2e-2)
+    chosen = []
+    early, _ = C.cross_validated_images(feats, names, noisy, np.ones((24, 24)), ex, folds, feats, names,
+                                        cfg, chosen=chosen)
+    late, _ = C.cross_validated_images(feats, names, noisy, np.ones((24, 24)), ex, folds, feats, names,
+                                       C.RegressorConfig(steps=1200, pixels=4000, hidden=48, lr=2e-2,
+                                                         inner=False))
+    assert len(chosen) == 6 and all(0 <= k <= cfg.checkpoints for k in chosen)
+
+    def err(x):
+        return float(np.sqrt(np.mean((np.log1p(x / target.max()) - np.log1p(target / target.max())) ** 2)))
+
+    assert min(chosen) < cfg.checkpoints  # it did stop early somewhere
+    assert err(early) < 0.8 * err(late), (err(early), err(late), chosen)  # measured: 0.091 vs 0.155

@@ -126,19 +126,25 @@ def test_moonshot_and_frontier_from_rows(table):
         assert all(np.isfinite(f["mitsuba_spp"]) and f["mitsuba_spp"] > 0 for f in rows)
 
 
+def _seeded_sweep(quick_run, out, keep_task) -> list:
+    """A new sweep folder ``out`` holding the quick sweep's finished tasks that ``keep_task`` keeps."""
+    import shutil
+
+    (out / "tasks").mkdir(parents=True)
+    keep = [t for t in plan(QUICK) if keep_task(t)]
+    for t in keep:
+        shutil.copy(os.path.join(quick_run, "tasks", f"{t.key}.json"), out / "tasks")
+    return keep
+
+
 def test_interrupted_sweep_resumes_without_recomputing(quick_run, tmp_path, monkeypatch):
     """Copy two finished task files into a new sweep folder, kill the sweep during its second
     computed task, restart: finished tasks are neither recomputed nor touched."""
-    import shutil
-
     import difftrans.study.experiments as ex
 
     tasks = plan(QUICK)
     out = tmp_path / "resume"
-    (out / "tasks").mkdir(parents=True)
-    keep = [t for t in tasks if t.kind in ("thickness", "fog_encoding")]
-    for t in keep:
-        shutil.copy(os.path.join(quick_run, "tasks", f"{t.key}.json"), out / "tasks")
+    keep = _seeded_sweep(quick_run, out, lambda t: t.kind in ("thickness", "fog_encoding"))
     before = {f: os.path.getmtime(out / "tasks" / f) for f in os.listdir(out / "tasks")}
     calls = []
     real = ex.run_experiment
@@ -225,3 +231,66 @@ def test_plan_scope_and_config_checks():
                        (replace(QUICK, dielectric_materials=("jelly",)), "dielectric_materials")):
         with pytest.raises(ValueError, match=f"^{field}:"):
             _check_config(bad, None)
+
+
+def test_default_sweep_runs_every_scene_first_and_trims_families_off_the_sphere():
+    """The full sweep's execution order is round-robin over the scenes (an interrupted sweep has
+    covered every scene), the cost and failure-mode tasks follow the first round, and the shapes
+    off the sphere fit ``shape_families`` (an explicit --family list is intersected with it)."""
+    cfg = StudyConfig()
+    tasks = plan(cfg)
+    claims = [t for t in tasks if t.kind == "claim"]
+    scenes = list(dict.fromkeys(s for s, _ in cfg.cases()))
+    assert [t.params["scene"] for t in claims[:len(scenes)]] == scenes
+    first_other = next(i for i, t in enumerate(tasks) if t.kind != "claim")
+    assert first_other == len(scenes) + 1 and tasks[-1].kind == "claim"
+    assert sorted((t.params["scene"], t.params["material"]) for t in claims) == sorted(cfg.cases())
+    for t in claims:
+        fams = t.params["families"]
+        if t.params["scene"] in ("skin_sphere", "marble_dielectric", "fog_volume"):
+            assert fams is None
+        else:
+            assert fams == list(cfg.shape_families) and "ssss" not in fams and "lambert" in fams
+    narrow = plan(replace(cfg, families=("lambert", "ssss", "lut")))
+    got = {t.params["scene"]: t.params["families"] for t in narrow if t.kind == "claim"}
+    assert got["torus"] == ["lambert", "lut"] and got["skin_sphere"] == ["lambert", "ssss", "lut"]
+    every = replace(cfg, shape_families=None)
+    assert all(t.params["families"] is None for t in plan(every) if t.kind == "claim")
+    assert "--every-family" in every.command("x") and "--every-family" not in cfg.command("x")
+
+
+def test_report_only_writes_results_of_a_partial_sweep(quick_run, tmp_path):
+    """A folder holding a few finished tasks: --report-only computes nothing and RESULTS.md says
+    how many tasks are finished, which claim cases are missing and what the rest costs (by the
+    finished tasks of each kind; kinds with none finished are counted apart)."""
+    from difftrans.cli import main
+
+    tasks = plan(QUICK)
+    out = tmp_path / "partial"
+    keep = _seeded_sweep(quick_run, out, lambda t: t.kind in ("thickness", "rr_bias")
+                         or (t.kind == "claim" and t.params["scene"] == "fog_volume"))
+    main(["study", "--quick", "--out", str(out), "--report-only"])
+    assert sorted(os.listdir(out / "tasks")) == sorted(f"{t.key}.json" for t in keep)
+    md = (out / "RESULTS.md").read_text()
+    assert f"**This sweep is not finished**: {len(keep)} of its {len(tasks)} tasks are" in md
+    assert "claim 1/2" in md and "Claim cases still to run: skin_sphere/skin1." in md
+    assert "| fog_volume/fog | fog" in md  # the finished case is in the claim table
+    assert "remaining tasks cost about" in md and "kinds with no finished task yet" in md
+    full = (open(os.path.join(quick_run, "RESULTS.md")).read())
+    assert "not finished" not in full
+
+
+def test_moonshot_input_ceiling_bounds_only_when_not_measurably_below_the_best_trick():
+    tricks = pd.DataFrame({"model": ["a", "b"], "look": [0.5, 0.7], "look_lo": [0.45, 0.66],
+                           "de": [2.0, 1.0], "auto_rank": [0, 1]})
+    cost = {("s", "a"): {"jax_ms": 1.0}, ("s", "b"): {"jax_ms": 5.0}}
+
+    def allows(look, lo, hi):
+        return R.moonshot(tricks, cost, "s", {"look": look, "look_lo": lo, "look_hi": hi})["allows"]
+
+    assert allows(0.85, 0.80, 0.92) is True    # its interval reaches 0.9
+    assert allows(0.69, 0.66, 0.72) is False   # below 0.9, not measurably below the best (0.70)
+    assert allows(0.60, 0.55, 0.65) is None    # measurably below the best trick: bounds nothing
+    assert R.moonshot(tricks, cost, "s", {})["allows"] is None
+    m = R.moonshot(tricks, cost, "s", {"look": 0.7, "look_lo": 0.6, "look_hi": 0.8})
+    assert m["model"] == "b" and not m["reached"] and abs(m["short"] - 0.2) < 1e-9
