@@ -326,8 +326,9 @@ def load_rows(out: str, tasks: list[Task]) -> list[dict]:
     return rows
 
 
-def _execute(todo: list[Task], out: str, workers: int, scheduler: str | None, progress):
-    """Yield task results as they finish."""
+def _execute(todo: list[Task], out: str, workers: int, scheduler: str | None, progress, fn=None):
+    """Yield task results as they finish (``fn``: the task runner, :func:`run_task`)."""
+    fn = fn or run_task
     if not todo:
         return
     payload = [t.to_dict() for t in todo]
@@ -335,25 +336,65 @@ def _execute(todo: list[Task], out: str, workers: int, scheduler: str | None, pr
         from distributed import Client, as_completed
 
         with Client(scheduler) as client:
-            futures = client.map(run_task, payload, out=out, pure=False)
+            futures = client.map(fn, payload, out=out, pure=False)
+            keys = {f.key: Task(p["kind"], p["params"]).key for f, p in zip(futures, payload, strict=True)}
             for fut in as_completed(futures):
-                yield fut.result()
+                try:
+                    res = fut.result()
+                except Exception as exc:  # e.g. KilledWorker: the task crashed its workers
+                    res = {"key": keys[fut.key], "error": f"{type(exc).__name__}: {exc}"}
+                yield res
                 progress.update(1)
         return
     if workers <= 0:
         for p in payload:
-            yield run_task(p, out)
+            yield fn(p, out)
             progress.update(1)
         return
+    yield from _pool_rounds(payload, out, workers, progress, fn)
+
+
+#: how many pool crashes a task may be caught in before it runs alone (then one crash fails it)
+CRASH_ROUNDS = 2
+
+
+def _pool_rounds(payload: list, out: str, workers: int, progress, fn):
+    """Run the tasks on a spawn process pool; when a worker process dies (a segfault in a native
+    library, the OOM killer) the pool is broken and every unfinished task with it: those run
+    again in a fresh pool, and a task caught in :data:`CRASH_ROUNDS` crashes runs alone, where a
+    crash is its own and fails only it (an ``error`` result), so one crashing task cannot stop
+    the sweep."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
-    # spawn: JAX and Dr.Jit keep threads that a fork would copy in a broken state
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(run_task, p, out) for p in payload]
-        for fut in as_completed(futures):
-            yield fut.result()
-            progress.update(1)
+    ctx = multiprocessing.get_context("spawn")  # JAX and Dr.Jit keep threads a fork would break
+    key = lambda p: Task(p["kind"], p["params"]).key  # noqa: E731
+    caught: dict[str, int] = {}
+    pending = list(payload)
+    while pending:
+        alone = [p for p in pending if caught.get(key(p), 0) >= CRASH_ROUNDS]
+        batch = [alone[0]] if alone else pending
+        pending = [p for p in pending if p not in batch]
+        broken = []
+        with ProcessPoolExecutor(max_workers=1 if alone else workers, mp_context=ctx) as pool:
+            futures = {pool.submit(fn, p, out): p for p in batch}
+            for fut in as_completed(futures):
+                try:
+                    res = fut.result()
+                except BrokenProcessPool:
+                    broken.append(futures[fut])
+                    continue
+                yield res
+                progress.update(1)
+        for p in broken:
+            if alone:
+                yield {"key": key(p), "error": "the worker process died running this task alone "
+                       f"(after {CRASH_ROUNDS} pool crashes with it; a native crash or out of memory)"}
+                progress.update(1)
+            else:
+                caught[key(p)] = caught.get(key(p), 0) + 1
+                pending.append(p)
 
 
 def _whole(name: str, v, lo: int) -> None:

@@ -294,3 +294,24 @@ def test_moonshot_input_ceiling_bounds_only_when_not_measurably_below_the_best_t
     assert R.moonshot(tricks, cost, "s", {})["allows"] is None
     m = R.moonshot(tricks, cost, "s", {"look": 0.7, "look_lo": 0.6, "look_hi": 0.8})
     assert m["model"] == "b" and not m["reached"] and abs(m["short"] - 0.2) < 1e-9
+
+
+def test_a_crashing_worker_fails_only_its_own_task(tmp_path):
+    """A task that kills its worker process (as the segfault that once stopped a whole sweep)
+    breaks the pool; the other tasks rerun in a fresh pool and finish, a task that crashes once
+    succeeds on its rerun, and the one that always crashes is isolated and reported as failed."""
+    from tqdm import tqdm
+
+    from difftrans.study.runner import CRASH_ROUNDS, Task, _execute
+    from tests.study import crashy
+
+    todo = ([Task("ok", {"i": i}) for i in range(3)] + [Task("crash", {}), Task("flaky", {})]
+            + [Task("ok", {"i": i}) for i in range(3, 6)])
+    with tqdm(total=len(todo), disable=True) as bar:
+        results = list(_execute(todo, str(tmp_path), 2, None, bar, fn=crashy.run))
+    by_key = {r["key"]: r for r in results}
+    assert len(results) == len(todo) and set(by_key) == {t.key for t in todo}
+    crash = Task("crash", {}).key
+    assert "error" in by_key[crash] and "died" in by_key[crash]["error"]
+    assert f"after {CRASH_ROUNDS} pool crashes" in by_key[crash]["error"]
+    assert all("rows" in by_key[t.key] for t in todo if t.kind != "crash")
