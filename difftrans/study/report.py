@@ -488,7 +488,8 @@ def sweep_status(table, planned: list) -> list[str]:
              "the finished tasks only."]
     if known:
         unknown = len(todo) - len(known)
-        lines.append(f"{len(known)} of the {len(todo)} remaining tasks cost about {est / 3600:.2f} h of task "
+        lines.append((f"The {len(todo)} remaining tasks" if not unknown else
+                      f"{len(known)} of the {len(todo)} remaining tasks") + f" cost about {est / 3600:.2f} h of task "
                      "time by the median of the finished tasks of their kind (summed over tasks; parallel "
                      "workers overlap)" + (f"; {unknown} more are of kinds with no finished task yet" if unknown
                                            else "") + ". Rerun the command above to resume.")
