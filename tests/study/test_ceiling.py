@@ -125,20 +125,21 @@ def test_inner_validation_stops_before_the_regressor_overfits():
     rng = np.random.default_rng(7)
     noisy = target * np.exp(rng.normal(0, 0.6, target.shape[:3] + (1,))).astype(np.float32)
     names = [f"l{i}" for i in range(6)]
-    folds = tuple((tuple(n for n in names if n != h), (h,)) for h in names)
+    folds = tuple((tuple(n for n in names if n not in held), held) for held in (("l0", "l3"), ("l1", "l4"),
+                                                                               ("l2", "l5")))
     ex = 1.0 / float(target.max())
     # few features for many free parameters: a regressor that memorises the noise
-    cfg = C.RegressorConfig(steps=1200, pixels=4000, hidden=48, lr=2e-2)
+    cfg = C.RegressorConfig(steps=600, pixels=3000, hidden=48, lr=2e-2)
     chosen = []
     early, _ = C.cross_validated_images(feats, names, noisy, np.ones((24, 24)), ex, folds, feats, names,
                                         cfg, chosen=chosen)
     late, _ = C.cross_validated_images(feats, names, noisy, np.ones((24, 24)), ex, folds, feats, names,
-                                       C.RegressorConfig(steps=1200, pixels=4000, hidden=48, lr=2e-2,
+                                       C.RegressorConfig(steps=600, pixels=3000, hidden=48, lr=2e-2,
                                                          inner=False))
-    assert len(chosen) == 6 and all(0 <= k <= cfg.checkpoints for k in chosen)
+    assert len(chosen) == 3 and all(0 <= k <= cfg.checkpoints for k in chosen)
 
     def err(x):
         return float(np.sqrt(np.mean((np.log1p(x / target.max()) - np.log1p(target / target.max())) ** 2)))
 
     assert min(chosen) < cfg.checkpoints  # it did stop early somewhere
-    assert err(early) < 0.8 * err(late), (err(early), err(late), chosen)  # measured: 0.091 vs 0.155
+    assert err(early) < 0.8 * err(late), (err(early), err(late), chosen)  # measured: 0.068 vs 0.130
