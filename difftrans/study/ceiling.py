@@ -251,16 +251,12 @@ def _apply(params, x, bases, stats):
 def _trainer(cfg: RegressorConfig, loss: str):
     import optax
 
-    from ..fit.losses import encode
-
     n_ck = max(1, int(cfg.checkpoints))
     seg = -(-int(cfg.steps) // n_ck)  # steps per checkpoint (the run is n_ck · seg steps)
     opt = optax.adam(optax.cosine_decay_schedule(cfg.lr, seg * n_ck))
 
     def objective(params, x, bases, target, weight, exposure, stats):
-        pred = _apply(params, x, bases, stats)
-        r = encode(pred, loss, exposure) - encode(target, loss, exposure)
-        return jnp.sum(weight[:, None] * r * r) / jnp.maximum(jnp.sum(weight) * 3.0, 1e-12)
+        return _encoded_mse(_apply(params, x, bases, stats), target, weight[:, None], exposure, loss)
 
     @jax.jit
     def run(params, x, bases, target, weight, exposure, stats):
@@ -282,14 +278,20 @@ def _trainer(cfg: RegressorConfig, loss: str):
     return run
 
 
-def _loss(params, stats, feats: Features, targets, weight, light_idx, exposure: float, loss: str) -> float:
-    """The training objective's value on every weighted pixel of the lights ``light_idx``."""
+def _encoded_mse(pred, target, w, exposure, loss: str):
+    """The training objective: weighted mean squared difference of the encoded RGB images
+    (``w`` broadcasts against ``pred`` with a trailing axis of 1)."""
     from ..fit.losses import encode
 
+    r = encode(pred, loss, exposure) - encode(target, loss, exposure)
+    return jnp.sum(w * r * r) / jnp.maximum(jnp.sum(jnp.broadcast_to(w, r.shape[:-1] + (1,))) * 3.0, 1e-12)
+
+
+def _loss(params, stats, feats: Features, targets, weight, light_idx, exposure: float, loss: str) -> float:
+    """The training objective's value on every weighted pixel of the lights ``light_idx``."""
     pred = jnp.asarray(predict(params, stats, feats, light_idx))
     w = jnp.broadcast_to(jnp.asarray(weight, jnp.float32), pred.shape[:3])[..., None]
-    r = encode(pred, loss, exposure) - encode(jnp.asarray(targets, jnp.float32), loss, exposure)
-    return float(jnp.sum(w * r * r) / jnp.maximum(jnp.sum(w) * 3.0, 1e-12))
+    return float(_encoded_mse(pred, jnp.asarray(targets, jnp.float32), w, exposure, loss))
 
 
 def fit_regressor(feats: Features, targets: np.ndarray, weight: np.ndarray, light_idx,
@@ -392,7 +394,7 @@ def cross_validated_images(train_feats: Features, train_names, targets: np.ndarr
             sf = with_bases(score_feats, np.stack([t.render(fi, "score") for t in stacked], -2), names)
         idx = [train_names.index(n) for n in train]
         start = train_feats.bases.shape[-2] if stacked else None  # the best stacked trick
-        k = -1
+        k = int(cfg.checkpoints)  # the end of training, unless the inner validation stops earlier
         if cfg.inner and len(idx) >= 3:  # the training length, chosen on training lights alone
             val = idx[1::3]
             fit_idx = [i for i in idx if i not in val]
@@ -404,7 +406,7 @@ def cross_validated_images(train_feats: Features, train_names, targets: np.ndarr
                                           start_basis=start)
         params = path[k]
         if chosen is not None:
-            chosen.append(k if k >= 0 else len(path) - 1)
+            chosen.append(k)
         sidx = [score_names.index(n) for n in held]
         out[sidx] = predict(params, stats, sf, sidx)
     return out, time.perf_counter() - t0

@@ -44,6 +44,11 @@ def _iv(prefix: str, iv) -> dict:
     return {prefix: float(iv.estimate), f"{prefix}_lo": float(iv.low), f"{prefix}_hi": float(iv.high)}
 
 
+def _mean_error(fit) -> float:
+    """The mean of a fit's per-light ``d_lab`` score sums (lower is better): how the case ranks its fits."""
+    return float(fit.scores.sums["d_lab"].mean())
+
+
 def _stacked(model, fold_params, fd, sd, name: str):
     """The trick ``model`` as a stacked basis of the input ceiling: fold ``i``'s parameters
     (fitted on that fold's training lights) rendered for every light of the fit or score view."""
@@ -156,7 +161,7 @@ def claim(p: dict) -> list[dict]:
     cands = [c for c in cands if c.label in fits]
     fit_seconds = time.perf_counter() - t0
     t0 = time.perf_counter()
-    best = min(fits.values(), key=lambda f: f.scores.sums["d_lab"].mean())
+    best = min(fits.values(), key=_mean_error)
     sd = refine_references(sd, [best], lam, score_cfg)
     refine_seconds = time.perf_counter() - t0
     fits = {k: rescore(f, sd.scorer) for k, f in fits.items()}
@@ -204,7 +209,7 @@ def claim(p: dict) -> list[dict]:
             ok = [c for c in fam.candidates if c.label in fits]
             if not ok:
                 continue
-            label = min(ok, key=lambda c: fits[c.label].scores.sums["d_lab"].mean()).label
+            label = min(ok, key=lambda c: _mean_error(fits[c.label])).label
             ocfg = cfg.baseline() if label in is_base else cfg
             o_scores, secs = oracle_fit(build(cands[[c.label for c in cands].index(label)], sc, sd.prior),
                                         fd, sd, ocfg, label)
@@ -223,7 +228,7 @@ def claim(p: dict) -> list[dict]:
         f_feats = C.scene_features(fd.scene, fd.inputs, sd.prior)
         s_feats = f_feats if fd is sd else C.scene_features(sd.scene, sd.inputs, sd.prior)
         ranked = sorted((c for c in cands if c.label not in is_base),
-                        key=lambda c: fits[c.label].scores.sums["d_lab"].mean())
+                        key=lambda c: _mean_error(fits[c.label]))
         stacked = tuple(_stacked(build(c, sc, sd.prior), fits[c.label].fold_params, fd, sd, c.label)
                         for c in ranked[:int(p.get("stack", 2))])
         imgs, ceiling_seconds = C.cross_validated_images(
