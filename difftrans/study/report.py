@@ -357,7 +357,8 @@ def _claim_lines(summary) -> list[str]:
     apart = [s for s in summary if s["ceiling_below"]]
     res = next((s["cost_res"] for s in summary if s["cost_res"]), "the cost resolution")
     lines = [f"Times are ms per frame (one light) at {res} on this machine: JAX forward "
-             "(`jit`, after warm-up) and the exported GLSL on the GL driver (llvmpipe here).", "",
+             "(`jit`, after warm-up) and the exported GLSL on the GL driver (llvmpipe here), each cost "
+             "task measured alone (before the sweep's pool starts).", "",
              head, sep] + [line(s) for s in ok]
     lines += ["", "Cases whose ceiling is below 0.9 (the reference cannot show 90 % there; listed "
               "apart):", ""]

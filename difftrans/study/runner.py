@@ -458,6 +458,22 @@ def _check_config(cfg: StudyConfig, workers: int | None) -> None:
         _whole("workers", workers, 0)
 
 
+#: experiment kinds whose rows time this machine (ms per frame at 512²): they run first, one at a
+#: time, with nothing else running. Under the sweep's 2 workers on 2 cores the cost tasks measured
+#: lut at 30.5 ms per frame on the sphere, against 12.1 ms alone (BENCHMARKS.md).
+ALONE = frozenset({"cost"})
+
+
+def _phases(todo: list[Task], workers: int, scheduler: str | None) -> list[tuple]:
+    """(tasks, workers, scheduler) in the order they run: the :data:`ALONE` kinds first, one at a
+    time in one worker process on this machine (in this process when ``workers`` is 0; never on a
+    Dask cluster), then every other task on the pool or the scheduler."""
+    alone = [t for t in todo if t.kind in ALONE]
+    rest = [t for t in todo if t.kind not in ALONE]
+    phases = ((alone, min(workers, 1), None), (rest, workers, scheduler))
+    return [(b, n, sch) for b, n, sch in phases if b]
+
+
 def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None = None,
               scheduler: str | None = None, only: list[str] | None = None,
               report_only: bool = False) -> dict:
@@ -465,7 +481,8 @@ def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None =
 
     Args:
         workers: local worker processes (default: 1 per 2 CPU cores; 0 runs in this process).
-        scheduler: address of an existing Dask scheduler (``tcp://host:8786``) to run tasks on.
+        scheduler: address of an existing Dask scheduler (``tcp://host:8786``) to run tasks on
+            (the cost tasks still run here, first and alone: they time this machine).
         only: restrict to these experiment kinds.
         report_only: run nothing; write the table, charts and RESULTS.md from the finished
             tasks (RESULTS.md then says how much of the sweep they cover and what the rest costs).
@@ -495,9 +512,10 @@ def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None =
     failed = []
     with tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="study", unit="task",
               disable=None) as bar:
-        for res in _execute(todo, out, workers, scheduler, bar):
-            if "error" in res:
-                failed.append(res)
+        for batch, n, sched in _phases(todo, workers, scheduler):
+            for res in _execute(batch, out, n, sched, bar):
+                if "error" in res:
+                    failed.append(res)
     rows = load_rows(out, tasks)
     table = report.write_table(rows, out)
     chart_files = charts.make_charts(table, os.path.join(out, "charts"))

@@ -315,3 +315,20 @@ def test_a_crashing_worker_fails_only_its_own_task(tmp_path):
     assert "error" in by_key[crash] and "died" in by_key[crash]["error"]
     assert f"after {CRASH_ROUNDS} pool crashes" in by_key[crash]["error"]
     assert all("rows" in by_key[t.key] for t in todo if t.kind != "crash")
+
+
+def test_cost_tasks_run_first_and_alone_even_with_a_scheduler():
+    """The cost table times this machine: its tasks run before the pool starts, one at a time,
+    never on a Dask cluster; every other task keeps the pool (or the scheduler) and plan order."""
+    from difftrans.study.runner import _phases
+
+    todo = plan(StudyConfig())
+    phases = _phases(todo, 2, "tcp://example:8786")
+    (alone, n_alone, sched_alone), (rest, n_rest, sched_rest) = phases
+    assert {t.kind for t in alone} == {"cost"} and n_alone == 1 and sched_alone is None
+    assert "cost" not in {t.kind for t in rest} and n_rest == 2 and sched_rest == "tcp://example:8786"
+    assert [t.key for t in rest] == [t.key for t in todo if t.kind != "cost"]
+    assert len(alone) + len(rest) == len(todo)
+    assert _phases(todo, 0, None)[0][1] == 0  # in this process when the sweep runs in-process
+    only_claims = [t for t in todo if t.kind == "claim"]
+    assert _phases(only_claims, 2, None) == [(only_claims, 2, None)]  # no empty phase
