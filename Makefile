@@ -24,7 +24,7 @@ demo: $(STAMP)
 	$(VENV)/bin/difftrans demo --out out/demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder tests
+	$(PY) -m pytest -q -n 2 --dist loadfile tests
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check difftrans tests
