@@ -279,8 +279,9 @@ def _claim_tasks(cfg: StudyConfig) -> list[Task]:
 
 
 def _first_round(cfg: StudyConfig) -> int:
-    """How many claim tasks run before the cost and failure-mode tasks: one per scene (the
-    sphere's first two materials), so that a sweep cut short still reports every experiment."""
+    """How many claim tasks run before the failure-mode tasks: one per scene (the sphere's first
+    two materials), so that a sweep cut short still reports every experiment. (The cost tasks sit
+    beside the failure modes in the plan but run before all of them, alone: see :data:`ALONE`.)"""
     cases = cfg.cases()
     return min(len(cases), len({s for s, _ in cases}) + 1)
 
