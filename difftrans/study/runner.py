@@ -42,11 +42,11 @@ class Task:
 class StudyConfig:
     """Sizes and scope of the sweep (``quick_config()`` is the tiny one the tests run;
     ``medium_config()`` a real sweep sized for an evening on 2 cores; the defaults are the full one:
-    measured on 2 cores with 2 workers over the first 36 claim cases, a claim case takes
-    180–1410 s of task time (median about 685 s; the high-albedo media, whose references need up
-    to 1024 spp, the box and the sphere's 13 families the slowest), the 60 failure-mode tasks about
-    4000 s and the 8 cost tasks, timed alone, 100 s, so the 112 tasks need about 10 h of task time,
-    about 5.5 h of wall time: run it in several sittings, it resumes).
+    measured on 2 cores with 2 workers over all 44 claim cases, a claim case takes 180–1710 s of
+    task time (median about 770 s; the high-albedo media, whose references need up to 1024 spp,
+    the box and the sphere's 13 families the slowest), the 60 failure-mode tasks and the 8 cost
+    tasks (timed alone) together about 4100 s, so the 112 tasks took 38450 s (10.7 h) of task
+    time, about 5.5 h of wall time: run it in several sittings, it resumes).
 
     Claim cases (one ``claim`` task each): every material of ``materials`` (None: the 11 Jensen
     presets) on ``scenes[0]``; ``other_materials`` on the other ``scenes``; ``dielectric_materials``
