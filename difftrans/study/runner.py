@@ -46,7 +46,8 @@ class StudyConfig:
     task time (median about 770 s; the high-albedo media, whose references need up to 1024 spp,
     the box and the sphere's 13 families the slowest), the 60 failure-mode tasks and the 8 cost
     tasks (timed alone) together about 4100 s, so the 112 tasks took 38450 s (10.7 h) of task
-    time, about 5.5 h of wall time: run it in several sittings, it resumes).
+    time, about 5.5 h of wall time with 2 workers (an estimate: it ran in several sittings, never
+    timed end to end): run it in several sittings, it resumes).
 
     Claim cases (one ``claim`` task each): every material of ``materials`` (None: the 11 Jensen
     presets) on ``scenes[0]``; ``other_materials`` on the other ``scenes``; ``dielectric_materials``
