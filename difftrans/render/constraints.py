@@ -7,6 +7,16 @@ values ``u`` and the model sees ``forward(u)``, so any real-valued optimiser ste
 
 All transforms are elementwise over the leaf except the ramp and simplex transforms, which act
 along a declared axis (axis 0: the ramp's texels / the mixture's components).
+
+**Box coordinates** (what the bound-constrained optimisers move, :mod:`difftrans.fit.optimize`):
+each constraint also maps its values *linearly* to coordinates ``z`` with elementwise bounds
+``lo ≤ z ≤ hi`` (:meth:`Constraint.box`, :meth:`Constraint.to_box`, :meth:`Constraint.from_box`):
+a positive value or one in (lo, hi) is its own coordinate, a monotone ramp is the cumulative sum
+of non-negative steps. A bound is reachable (an amplitude exactly 0 switches a term off, so a
+family contains its parent, :mod:`difftrans.render.nesting`), and the image stays linear in the
+coordinates wherever it is linear in the values (ramp knots, table entries, colours), so a
+Gauss–Newton step solves those exactly. A constraint that is not a box in any linear coordinates
+(the simplex) keeps its unconstrained transform with infinite bounds.
 """
 
 from __future__ import annotations
@@ -21,7 +31,8 @@ import numpy as np
 from .numerics import logit, softplus_inverse
 
 __all__ = ["Constraint", "Real", "Positive", "Unit", "Bounded", "MonotoneDecreasing",
-           "MonotoneIncreasing", "Simplex", "to_constrained", "to_unconstrained", "count_params"]
+           "MonotoneIncreasing", "Simplex", "to_constrained", "to_unconstrained", "count_params",
+           "to_box", "from_box", "box_bounds"]
 
 
 @dataclass(frozen=True)
@@ -36,6 +47,19 @@ class Constraint:
 
     def describe(self) -> str:
         return "real"
+
+    # ---- box coordinates (see the module docstring) -------------------------------------------
+    def box(self, shape) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) float32 arrays of ``shape``: the bounds of the box coordinates."""
+        return (np.full(shape, -np.inf, np.float32), np.full(shape, np.inf, np.float32))
+
+    def to_box(self, x):
+        """Box coordinates of the values ``x`` (inside the bounds)."""
+        return jnp.asarray(x, jnp.float32)
+
+    def from_box(self, z):
+        """Values from box coordinates (linear in ``z`` except for :class:`Simplex`)."""
+        return z
 
     def check(self, x) -> str | None:
         """Why a stored value (NumPy) is not one this constraint produces, or None."""
@@ -67,6 +91,12 @@ class Positive(Constraint):
     def describe(self) -> str:
         return f"> {self.floor}"
 
+    def box(self, shape):
+        return (np.full(shape, self.floor, np.float32), np.full(shape, np.inf, np.float32))
+
+    def to_box(self, x):
+        return jnp.maximum(jnp.asarray(x, jnp.float32), self.floor)
+
     def _check(self, x):
         if np.any(x < 0):
             return f"values must be >= 0, got min {x.min():g}."
@@ -90,6 +120,12 @@ class Bounded(Constraint):
 
     def describe(self) -> str:
         return f"in ({self.lo}, {self.hi})"
+
+    def box(self, shape):
+        return (np.full(shape, self.lo, np.float32), np.full(shape, self.hi, np.float32))
+
+    def to_box(self, x):
+        return jnp.clip(jnp.asarray(x, jnp.float32), self.lo, self.hi)
 
     def _check(self, x):
         if np.any(x < self.lo):
@@ -128,6 +164,24 @@ class MonotoneDecreasing(Constraint):
     def describe(self) -> str:
         return "positive, non-increasing along axis 0" + (", ≤ 1" if self.unit else "")
 
+    # box coordinates: the steps z_k = x_k − x_{k+1} ≥ 0 (z_last = x_last), x = reverse cumsum;
+    # with ``unit`` the first value's bound Σ z ≤ 1 is not a box: the unconstrained transform
+    def box(self, shape):
+        if self.unit:
+            return super().box(shape)
+        return (np.zeros(shape, np.float32), np.full(shape, np.inf, np.float32))
+
+    def to_box(self, x):
+        if self.unit:
+            return self.inverse(x)
+        x = jax.lax.cummin(jnp.maximum(jnp.asarray(x, jnp.float32), 0.0), axis=0)
+        return jnp.concatenate([x[:-1] - x[1:], x[-1:]], axis=0)
+
+    def from_box(self, z):
+        if self.unit:
+            return self.forward(z)
+        return jnp.flip(jnp.cumsum(jnp.flip(z, 0), axis=0), 0)
+
     def _check(self, x):
         return f"values must be >= 0, got min {x.min():g}." if np.any(x < 0) else None
 
@@ -146,6 +200,17 @@ class MonotoneIncreasing(Constraint):
 
     def describe(self) -> str:
         return "non-negative, non-decreasing along axis 0"
+
+    # box coordinates: the steps z_0 = x_0, z_k = x_k − x_{k−1} ≥ 0; x = cumsum
+    def box(self, shape):
+        return (np.zeros(shape, np.float32), np.full(shape, np.inf, np.float32))
+
+    def to_box(self, x):
+        x = jax.lax.cummax(jnp.maximum(jnp.asarray(x, jnp.float32), 0.0), axis=0)
+        return jnp.concatenate([x[:1], x[1:] - x[:-1]], axis=0)
+
+    def from_box(self, z):
+        return jnp.cumsum(z, axis=0)
 
     def _check(self, x):
         return f"values must be >= 0, got min {x.min():g}." if np.any(x < 0) else None
@@ -166,6 +231,13 @@ class Simplex(Constraint):
 
     def describe(self) -> str:
         return "simplex along axis 0 (sums to 1)"
+
+    # not a box in linear coordinates: the softmax logits, unbounded
+    def to_box(self, x):
+        return self.inverse(x)
+
+    def from_box(self, z):
+        return self.forward(z)
 
     def _check(self, x):
         if np.any(x < 0):
@@ -188,6 +260,24 @@ def to_constrained(constraints, u):
 def to_unconstrained(constraints, x):
     """Apply each leaf's inverse transform."""
     return jax.tree.map(lambda c, v: c.inverse(v), constraints, x, is_leaf=_is_constraint)
+
+
+def to_box(constraints, x):
+    """Each leaf's box coordinates (see the module docstring)."""
+    return jax.tree.map(lambda c, v: c.to_box(v), constraints, x, is_leaf=_is_constraint)
+
+
+def from_box(constraints, z):
+    """Each leaf's values from its box coordinates."""
+    return jax.tree.map(lambda c, v: c.from_box(v), constraints, z, is_leaf=_is_constraint)
+
+
+def box_bounds(constraints, shapes) -> tuple:
+    """(lo, hi): pytrees of float32 bounds with the structure of the parameters (``shapes``: the
+    parameter pytree or its shapes)."""
+    lo = jax.tree.map(lambda c, v: c.box(jnp.shape(v))[0], constraints, shapes, is_leaf=_is_constraint)
+    hi = jax.tree.map(lambda c, v: c.box(jnp.shape(v))[1], constraints, shapes, is_leaf=_is_constraint)
+    return lo, hi
 
 
 def count_params(params) -> int:

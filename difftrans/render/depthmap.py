@@ -395,6 +395,15 @@ def _t_max_prior(prior) -> float:
     return float(prior.thickness_scale)
 
 
+def _off(term: Term, prior: Prior):
+    """T ≡ 0, so the term adds nothing: a zero ramp (valid for both ramp constraints), or a
+    zero amplitude T(0) with the initial guess's σ or d (a width must stay > 0)."""
+    p = term.init(prior)
+    if term.options["profile"] == "ramp":
+        return RampTransmission(jnp.zeros_like(p.ramp))
+    return p._replace(amplitude=jnp.zeros_like(p.amplitude))
+
+
 TRANSMISSION = register(TermKind(
     name="transmission",
     summary="light through the object, thickness from the light's depth map, T(t) per channel",
@@ -411,4 +420,4 @@ TRANSMISSION = register(TermKind(
         Option("thickness", "map", "str", choices=THICKNESS_SOURCES,
                help="map (the technique) | exact | inside (ray-cast references)"),
     ),
-    build=transmission_term, shader=_shader, engine=_engine, gl=_gl))
+    build=transmission_term, shader=_shader, engine=_engine, gl=_gl, off=_off))

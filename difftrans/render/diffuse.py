@@ -27,7 +27,7 @@ from .constraints import MonotoneIncreasing, Unit
 from .model import SHADOW_BIAS, Prior, front_visibility, screen_visibility
 from .profiles import ENGINES, engine_block, error, field, gltf_block, opaque_blocks, wrap_fit
 from .ramps import ramp_lookup, ramp_positions
-from .term import Axis, GLNeeds, Option, Param, Term, TermKind, register
+from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind, register
 
 __all__ = ["AlbedoParams", "WrapParams", "RampParams", "lambert_term", "wrap_term",
            "wrap_function", "albedo_guess", "WRAP_VARIANTS", "LAMBERT", "WRAP", "BIAS_OPTION",
@@ -79,7 +79,7 @@ def lambert_term(shadows: bool = True, bias: float = SHADOW_BIAS, name: str = "l
     return Term(kind="lambert", name=name, params=AlbedoParams(ALBEDO),
                 init=lambda prior: AlbedoParams(albedo_guess(prior)), render=render,
                 passes=frozenset({"shadow_map"} if shadows else set()),
-                options={"shadows": shadows, "bias": bias})
+                options={"shadows": shadows, "bias": bias}, linear=True)
 
 
 def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
@@ -107,7 +107,7 @@ def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
                      axes=(Axis("n_dot_l", "cosine", -1.0, 1.0),))
         return Term(kind="wrap", name=name, params=RampParams(ramp), init=init, render=render,
                     passes=passes, options={"variant": variant, "ramp_size": ramp_size,
-                                            "shadows": shadows, "bias": bias})
+                                            "shadows": shadows, "bias": bias}, linear=True)
 
     def render(p: WrapParams, buffers, light, sh, aux=None):
         vis = front_visibility(buffers, light, bias, sh.n_dot_l) if shadows else 1.0
@@ -256,6 +256,23 @@ def shadows_option(default: bool = True) -> Option:
 #: shadow-map / depth-map bias, mm (objects here are ~10 mm)
 BIAS_OPTION = Option("bias", SHADOW_BIAS, "float", lo=0.0, hi=100.0, help="shadow-map depth bias, mm")
 
+
+# ---------------------------------------------------------------------------------------------
+# nesting: wrap lighting contains Lambert
+# ---------------------------------------------------------------------------------------------
+
+
+def _wrap_from_lambert(term: Term, parent: Term, p: AlbedoParams):
+    """Wrap at w = 0 is Lambert: max((n·l + 0)/1, 0) = max(n·l, 0) in both variants, and the
+    lit-side shadow equals Lambert's, which is 0 wherever n·l ≤ 0; a baked ramp holds
+    albedo·max(n·l, 0) at its texels (exact between them when a texel sits at n·l = 0: an odd
+    ``ramp_size``)."""
+    if term.options["variant"] == "baked":
+        x = ramp_positions(term.options["ramp_size"], -1.0, 1.0)[:, None]
+        return RampParams(jnp.maximum(x, 0.0) * jnp.asarray(p.albedo, jnp.float32)[None, :])
+    return WrapParams(jnp.asarray(p.albedo, jnp.float32), jnp.zeros(3, jnp.float32))
+
+
 LAMBERT = register(TermKind(
     name="lambert", summary="Lambert diffuse, RGB albedo (the opaque baseline)",
     source="Lambert's cosine law; shadow mapping with 2×2 PCF",
@@ -270,4 +287,7 @@ WRAP = register(TermKind(
              Option("ramp_size", 16, "int", lo=2, hi=256, help="texels of the baked ramp"),
              shadows_option(), BIAS_OPTION),
     build=wrap_term, shader=_wrap_shader, engine=_wrap_engine,
-    gl=lambda t: GLNeeds(shadow_ties=t.options["shadows"])))
+    gl=lambda t: GLNeeds(shadow_ties=t.options["shadows"]),
+    nest={"lambert": Nesting(_wrap_from_lambert, exact=False, note=(
+        "exact for the wrap and energy variants (w = 0) and a baked ramp with an odd ramp_size; "
+        "an even ramp has no texel at n.l = 0, so its linear interpolation cannot bend there"))}))

@@ -41,11 +41,12 @@ import numpy as np
 
 from . import shadowmap
 from .constraints import Positive, Unit
+from .depthmap import T_MAX_DEFAULT
 from .diffuse import ALBEDO, BIAS_OPTION, albedo_guess, shadows_option
 from .model import SHADOW_BIAS, Prior, screen_visibility
 from .numerics import dot, saturate
 from .profiles import engine_block, field, rounded
-from .term import GLNeeds, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Nesting, Option, Param, Term, TermKind, register
 
 __all__ = ["FilamentParams", "FilamentMapParams", "filament_term", "filament_lobes",
            "THICKNESS_MODES", "FILAMENT", "FILAMENT_POWER_DEFAULT", "FILAMENT_THICKNESS_DEFAULT"]
@@ -227,6 +228,19 @@ def _gl(t) -> GLNeeds:
     return GLNeeds(depth_map=o["thickness"] == "map", shadow_ties=o["shadows"])
 
 
+def _from_lambert(term: Term, parent: Term, p) -> FilamentParams | FilamentMapParams:
+    """A black subsurfaceColor: the subsurface lobes are multiplied by 0, leaving the front term
+    baseColor/π · saturate(n·l) · V, Lambert's (same albedo, same shadow); power and thickness
+    (or the thickness range) are Filament's defaults (the range: the default thickness scale)."""
+    albedo = jnp.asarray(p.albedo, jnp.float32)
+    power = jnp.full((1,), FILAMENT_POWER_DEFAULT, jnp.float32)
+    if term.options["thickness"] == "map":
+        return FilamentMapParams(albedo, jnp.zeros(3, jnp.float32), power,
+                                 jnp.full((1,), T_MAX_DEFAULT, jnp.float32))
+    return FilamentParams(albedo, jnp.zeros(3, jnp.float32), power,
+                          jnp.full((1,), FILAMENT_THICKNESS_DEFAULT, jnp.float32))
+
+
 FILAMENT = register(TermKind(
     name="filament",
     summary="Filament's subsurface model: Lambert + subsurfaceColor·mix(back, 1, fwd)·(1 − t)/π",
@@ -235,4 +249,5 @@ FILAMENT = register(TermKind(
     options=(Option("thickness", "constant", "str", choices=THICKNESS_MODES,
                     help="constant (fitted t) | map (t = saturate(depth-map thickness / range))"),
              shadows_option(), BIAS_OPTION),
-    build=filament_term, shader=_shader, engine=_engine, gl=_gl))
+    build=filament_term, shader=_shader, engine=_engine, gl=_gl,
+    nest={"lambert": Nesting(_from_lambert)}))

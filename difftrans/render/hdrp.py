@@ -258,6 +258,13 @@ def _gl(t) -> GLNeeds:
     return GLNeeds(depth_map=thick, nearest_depth_ties=nearest)
 
 
+def _off(term: Term, prior: Prior) -> HDRPTransmission:
+    """A zero tint A = T(0): T(t) = (A/4)(…) is 0 at every thickness; d and the remap keep their
+    initial guesses (d must stay > 0)."""
+    p = term.init(prior)
+    return p._replace(tint=jnp.zeros_like(p.tint))
+
+
 HDRP_TRANSMISSION = register(TermKind(
     name="hdrp_transmission",
     summary="HDRP transmission (A/4)(e^(−t/d) + 3e^(−t/3d)): thick (shadow map) or thin "
@@ -271,4 +278,4 @@ HDRP_TRANSMISSION = register(TermKind(
                help="lookup point moved into the surface, mm"),
         Option("filtering", "bilinear", "str", choices=FILTERS, help="depth-map taps"),
     ),
-    build=hdrp_term, shader=_shader, engine=_engine, gl=_gl))
+    build=hdrp_term, shader=_shader, engine=_engine, gl=_gl, off=_off))

@@ -188,10 +188,17 @@ def _engine(t, p) -> tuple[dict, list[str]]:
     return {"localthickness": out}, missing
 
 
+def _off(term: Term, prior: Prior):
+    """Zero lobe scale and ambient: (lobe·0 + 0)·τ = 0 everywhere; distortion, power (> 0.1) and
+    the talk form's albedo keep their initial guesses."""
+    p = term.init(prior)
+    return p._replace(scale=jnp.zeros_like(p.scale), ambient=jnp.zeros_like(p.ambient))
+
+
 LOCALTHICKNESS = register(TermKind(
     name="localthickness",
     summary="local-thickness translucency: E(pow(v·−(l + nδ), p)·s + a)·thickness map",
     source="Barré-Brisebois & Bouchard, GDC 2011 (Frostbite): local-thickness translucency",
     options=(Option("per_channel", True, "bool",
                     help="distortion/power/scale/ambient per RGB channel (albedo folded in)"),),
-    build=localthickness_term, shader=_shader, engine=_engine, gl=lambda t: GLNeeds()))
+    build=localthickness_term, shader=_shader, engine=_engine, gl=lambda t: GLNeeds(), off=_off))

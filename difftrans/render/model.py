@@ -136,6 +136,12 @@ class Model:
         return out
 
     @property
+    def linear(self) -> bool:
+        """The image is linear in the box coordinates of every parameter (plus a constant: a
+        rough dielectric's fixed specular lobe): every term is :attr:`~.term.Term.linear`."""
+        return all(t.linear for t in self.terms)
+
+    @property
     def constraints(self) -> dict:
         return {t.name: t.constraints for t in self.terms}
 
@@ -170,13 +176,17 @@ class Model:
         options)."""
         return Model(self.name, tuple(terms), dict(self.options))
 
+    def penalty_residuals(self, params: dict):
+        """The terms' regulariser residuals, concatenated ([0] when none declares one)."""
+        parts = [jnp.zeros((0,), jnp.float32)]
+        parts += [t.penalty(params[t.name]) for t in self.terms if t.penalty is not None]
+        return jnp.concatenate(parts)
+
     def penalty(self, params: dict):
-        """Σ of the terms' regularisers (0.0 when none declares one): the fitter adds it to the loss."""
-        total = 0.0
-        for t in self.terms:
-            if t.penalty is not None:
-                total = total + t.penalty(params[t.name])
-        return total
+        """Σ of the terms' regularisers, the sum of squares of :meth:`penalty_residuals` (0.0 when
+        none declares one): the fitter adds it to the loss."""
+        r = self.penalty_residuals(params)
+        return jnp.sum(r * r)
 
     # ---- evaluation ------------------------------------------------------------------------
     def prepare(self, params: dict, buffers: Buffers) -> dict:

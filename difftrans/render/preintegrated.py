@@ -35,7 +35,7 @@ from .model import SHADOW_BIAS, Prior, front_visibility
 from .profiles import ENGINES, kernel_profile, kernel_profile_blocks
 from .ramps import lut2d_lookup
 from .tables import table_of
-from .term import Axis, GLNeeds, Option, Param, Term, TermKind, register
+from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind, register
 
 __all__ = ["BurleyProfileLUT", "GaussiansProfileLUT", "GridLUT", "preintegrated_term",
            "penner_lut", "LUT_KINDS", "PREINTEGRATED"]
@@ -143,7 +143,7 @@ def preintegrated_term(lut: str = "profile", kernel: str = "burley", n_gauss: in
     return Term(kind="preintegrated", name=name, params=cons,
                 init=lambda prior: _guess(prior, lut, kernel, n_gauss, grid, kappa_max),
                 render=render, prepare=lambda p, buffers: table_of_params(p),
-                passes=frozenset(passes),
+                passes=frozenset(passes), linear=lut == "grid",
                 options={"lut": lut, "kernel": kernel if lut == "profile" else "",
                          "n_gauss": n_gauss if (lut == "profile" and kernel == "gaussians") else 0,
                          "grid": list(grid) if lut == "grid" else [], "table_size": list(table_size),
@@ -219,6 +219,29 @@ def _engine(t, p):
     return eng, missing
 
 
+#: the narrowest profiles of the constraints (mm, mm²): the table of a term nested from Lambert
+NEST_D = 1e-3
+NEST_VARIANCE = 1e-6
+
+
+def _from_lambert(term: Term, parent: Term, p) -> GridLUT | BurleyProfileLUT | GaussiansProfileLUT:
+    """A table D = max(n·l, 0) at every curvature, times the albedo, is Lambert (the lit-side
+    shadow equals Lambert's where D > 0): the grid holds it at its texels; a profile of vanishing
+    width (Burley d, Gaussian variances at their floors; the Gaussians spread ×4 so they can
+    part) integrates to it up to arcs of ≤ 24 µm."""
+    o = term.options
+    albedo = jnp.asarray(p.albedo, jnp.float32)
+    if o["lut"] == "grid":
+        k_nl, k_k = o["grid"]
+        nl = jnp.maximum(jnp.linspace(-1.0, 1.0, k_nl), 0.0)[:, None, None]
+        return GridLUT(jnp.broadcast_to(nl * albedo, (k_nl, k_k, 3)))
+    if o["kernel"] == "burley":
+        return BurleyProfileLUT(albedo, jnp.full((3,), NEST_D, jnp.float32))
+    n = o["n_gauss"]
+    return GaussiansProfileLUT(albedo, jnp.asarray(NEST_VARIANCE * np.geomspace(1.0, 4.0, n), jnp.float32),
+                               jnp.full((n, 3), 1.0 / n, jnp.float32))
+
+
 PREINTEGRATED = register(TermKind(
     name="preintegrated", summary="pre-integrated skin: a LUT over (n·l, curvature) from a profile",
     source="Penner & Borshukov, GPU Pro 2 (2011)",
@@ -233,4 +256,8 @@ PREINTEGRATED = register(TermKind(
         shadows_option(), BIAS_OPTION,
     ),
     build=preintegrated_term, tables=_tables, shader=_shader, engine=_engine,
-    gl=lambda t: GLNeeds(shadow_ties=t.options["shadows"])))
+    gl=lambda t: GLNeeds(shadow_ties=t.options["shadows"]),
+    nest={"lambert": Nesting(_from_lambert, exact=False, note=(
+        "the table is sampled bilinearly in n.l: exact only with a texel at n.l = 0 (an odd "
+        "count) and, for a profile, up to its vanishing width; otherwise off within the texel "
+        "interval around the terminator"))}))

@@ -19,7 +19,7 @@ the module below, and add one :class:`ModelSpec` to :data:`MODELS`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 # every built-in term kind registers itself on import
@@ -100,6 +100,9 @@ class ModelSpec:
         cost: rank in ``auto``'s cheapest-first order (by construction: passes and parameters
             grow along it; measured milliseconds are reported beside, never used to order).
         candidates: its ``auto`` candidates: (label, options, in the quick list).
+        parent: (the model's options, defaults filled in) -> (parent model name, its options):
+            the simpler model this one contains (:mod:`difftrans.render.nesting`; the fitter warm
+            starts from the parent's fit); None for a root (Lambert, the fog).
     """
 
     name: str
@@ -109,6 +112,7 @@ class ModelSpec:
     scene_kind: str = "object"
     cost: int = 0
     candidates: tuple = ()
+    parent: Callable | None = None
 
     def options(self) -> dict[str, Option]:
         """{model option name: the Option spec it is validated with}."""
@@ -174,6 +178,30 @@ _FORM = Option("form", "jimenez", "str", choices=("jimenez", "hdrp"),
                help="jimenez: sum-of-Gaussians profile (2010) | hdrp: HDRP's Burley transmission")
 
 
+def _keep(*keys, **renamed):
+    """A parent rule passing the child's options ``keys`` on unchanged, and ``renamed``
+    (parent option = child option) under another name."""
+    def pick(o: Mapping) -> dict:
+        return {k: o[k] for k in keys} | {k: o[v] for k, v in renamed.items()}
+    return pick
+
+
+def _to(name: str, *keys, **renamed):
+    """The parent ``name`` with the child's options ``keys`` (and ``renamed``) passed on."""
+    pick = _keep(*keys, **renamed)
+    return lambda o: (name, pick(o))
+
+
+def _front_parent(o: Mapping):
+    """The front-lit term's own model: Lambert, or wrap with the child's wrap variant."""
+    if o["front"] == "lambert":
+        return "lambert", {"shadows": o["shadows"]}
+    return "wrap", {"variant": o["wrap_variant"], "shadows": o["shadows"]}
+
+
+_TSD_OPTIONS = ("kernel", "n_gauss", "mix", "stretch", "edge", "shadows", "bias", "levels")
+
+
 def _fronted(*uses) -> tuple:
     """The front-lit diffuse term (``front`` picks Lambert or wrap) and the given terms."""
     return (Use("lambert", only=("shadows",), when=("front", "lambert")),
@@ -184,7 +212,7 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("lambert", "Lambert, best-fit albedo: the opaque baseline", (Use("lambert"),), cost=0,
               candidates=(_c("lambert", "lambert"),)),
     ModelSpec("wrap", "wrap lighting, per-channel wrap (or a baked n·l ramp)", (Use("wrap"),), cost=1,
-              candidates=(_c("wrap", "wrap"),)),
+              candidates=(_c("wrap", "wrap"),), parent=_to("lambert", "shadows", "bias")),
     ModelSpec("depthmap", "front diffuse + depth-map transmission T(t)",
               (Use("lambert", only=("shadows",), when=("front", "lambert")),
                Use("wrap", only=("variant", "shadows"), rename={"variant": "wrap_variant"},
@@ -192,7 +220,7 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
                Use("transmission")),
               choices=(_FRONT,), cost=2,
               candidates=tuple(_c(f"depthmap ramp {k}", "depthmap", k in (2, 8), ramp_size=k)
-                               for k in (2, 4, 8, 16, 32))),
+                               for k in (2, 4, 8, 16, 32)), parent=_front_parent),
     ModelSpec("fog", "volume fog over the backdrop from view-ray thickness", (Use("fog"),),
               scene_kind="fog", cost=0,
               candidates=(_c("fog physical", "fog", form="physical"),
@@ -202,17 +230,18 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("tsd", "texture-space diffusion (light map blurred in UV space)", (Use("tsd"),), cost=3,
               candidates=(_c("tsd gauss", "tsd", kernel="gauss"),)
               + tuple(_c(f"tsd {n} gaussians", "tsd", n < 3, kernel="gaussians", n_gauss=n)
-                      for n in (1, 2, 3))),
+                      for n in (1, 2, 3)), parent=_to("lambert", "shadows", "bias")),
     ModelSpec("combined", "texture-space diffusion + depth-map transmission",
               (Use("tsd"), Use("transmission", rename={"bias": "trans_bias"})), cost=4,
-              candidates=(_c("combined", "combined"),)),
+              candidates=(_c("combined", "combined"),), parent=_to("tsd", *_TSD_OPTIONS)),
     ModelSpec("preintegrated", "pre-integrated skin LUT over (n·l, curvature)",
-              (Use("preintegrated"),), cost=2),
+              (Use("preintegrated"),), cost=2, parent=_to("lambert", "shadows", "bias")),
     # one texture fetch per light (two with thickness slices): as cheap as the depth-map ramp
     ModelSpec("lut", "fitted view-dependent LUT over (n·l, v·l[, thickness]), regularised",
               (Use("vlut"),), cost=2,
               candidates=(_c("lut 16x8", "lut"), _c("lut poly2", "lut", vl_form="poly"),
-                          _c("lut 16x8x4 thickness", "lut", False, slices=4))),
+                          _c("lut 16x8x4 thickness", "lut", False, slices=4)),
+              parent=_to("wrap", "shadows", "bias")),
     # one depth-map fetch per light (HDRP thin: a baked texture instead), like the depth-map ramp
     ModelSpec("transmittance", "front diffuse + transmittance: Jimenez 2010 sum of Gaussians "
               "(shadow-map thickness) or HDRP's Burley form (thick / thin)",
@@ -223,26 +252,31 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
                           _c("transmittance fitted", "transmittance", False, profile="fitted"),
                           _c("transmittance hdrp thick", "transmittance", False, form="hdrp"),
                           _c("transmittance hdrp thin", "transmittance", False, form="hdrp",
-                             mode="thin"))),
+                             mode="thin")), parent=_front_parent),
     # a baked texture fetch and a pow per light, no light-space map
     ModelSpec("localthickness", "front diffuse + Frostbite local-thickness translucency",
               _fronted(Use("localthickness")), choices=(_FRONT_LAMBERT,), cost=2,
-              candidates=(_c("localthickness", "localthickness"),)),
+              candidates=(_c("localthickness", "localthickness"),), parent=_front_parent),
     # two screen passes of N taps per frame, no atlas: cheaper than texture-space diffusion
     ModelSpec("ssss", "separable screen-space SSS (two 1D blurs of the lit diffuse image)",
               (Use("ssss"),), cost=2,
               candidates=(_c("ssss gaussians", "ssss"),
-                          _c("ssss burley", "ssss", False, profile="burley"))),
+                          _c("ssss burley", "ssss", False, profile="burley")),
+              parent=_to("lambert", "shadows", "bias")),
     # one light evaluation with a lobe or two, no map (the map thickness: one depth fetch): as wrap
     ModelSpec("filament", "Filament's subsurface model (subsurfaceColor, subsurfacePower, thickness)",
-              (Use("filament"),), cost=1, candidates=(_c("filament", "filament"),)),
+              (Use("filament"),), cost=1, candidates=(_c("filament", "filament"),),
+              parent=_to("lambert", "shadows", "bias")),
     ModelSpec("twosided", "two-sided wrap (Unreal Substrate TwoSidedWrap): wrap + transmitted back side",
-              (Use("twosided"),), cost=1, candidates=(_c("twosided", "twosided"),)),
+              (Use("twosided"),), cost=1, candidates=(_c("twosided", "twosided"),),
+              # its front lobe is the energy-normalised wrap: nested from that variant, exactly
+              parent=lambda o: ("wrap", {"variant": "energy", "shadows": o["shadows"], "bias": o["bias"]})),
     # texture-space diffusion plus a depth/uv map lookup and one blurred map per component
     ModelSpec("tsd_tsm", "texture-space diffusion with translucent shadow maps (light carried "
               "through the depth map)", (Use("tsd_tsm"),), cost=5,
               candidates=(_c("tsd_tsm", "tsd_tsm"),
-                          _c("tsd_tsm 3 gaussians", "tsd_tsm", False, kernel="gaussians", n_gauss=3))),
+                          _c("tsd_tsm 3 gaussians", "tsd_tsm", False, kernel="gaussians", n_gauss=3)),
+              parent=_to("tsd", *_TSD_OPTIONS)),
 )}
 
 MODEL_NAMES = tuple(MODELS)

@@ -71,7 +71,7 @@ from .model import SHADOW_BIAS, Prior, screen_visibility
 from .numerics import safe_div
 from .profiles import burley_d_from_variance, profile_settings, rounded
 from .separable import BURLEY_GAUSS_SIGMAS, BURLEY_GAUSS_WEIGHTS
-from .term import GLNeeds, GLPost, Option, Param, Term, TermKind, register
+from .term import GLNeeds, GLPost, Nesting, Option, Param, Term, TermKind, register
 
 __all__ = ["GaussiansSSSS", "BurleySSSS", "ssss_term", "tap_offsets", "tap_areas", "tap_cells",
            "kernel_weights", "step_map", "blur_pass", "ssss_blur", "deon_burley_d", "PROFILES",
@@ -91,6 +91,9 @@ FALLOFF_EPS = 0.001
 MIN_DEPTH = 1e-3
 #: Burley's init: the outermost tap sits this many d_max from the centre
 BURLEY_REACH = 8.0
+#: the Burley d (mm) the kernel of a term nested from Lambert is shaped by (no prior there; at
+#: zero strength it does not reach the image)
+NEST_D = 1.0
 
 
 class GaussiansSSSS(NamedTuple):
@@ -242,9 +245,13 @@ def ssss_blur(image, screen, weights, offsets, width, correction: float, step=No
 
 
 def _guess(prior: Prior, profile: str, taps: int):
-    albedo = albedo_guess(prior)
-    strength = jnp.asarray(REFERENCE_STRENGTH, jnp.float32)
     d = np.maximum(np.asarray(prior.burley_d, np.float64), 0.01)
+    return _kernel_guess(albedo_guess(prior), jnp.asarray(REFERENCE_STRENGTH, jnp.float32), d,
+                         profile, taps)
+
+
+def _kernel_guess(albedo, strength, d, profile: str, taps: int):
+    """The parameters of a kernel shaped like a Burley profile of shape d [3] (mm)."""
     if profile == "burley":
         rng = 3.0 if taps > 20 else 2.0
         width = 3.0 * BURLEY_REACH * d.max() / rng  # the outermost tap at BURLEY_REACH · d_max
@@ -484,6 +491,15 @@ def _gl(t) -> GLNeeds:
                                       focal=f"dt_{T}_focal_px"))
 
 
+def _from_lambert(term: Term, parent: Term, p) -> GaussiansSSSS | BurleySSSS:
+    """Zero strength: every tap weight becomes the centre's (the blur is the identity, the centre
+    tap sits on the pixel itself), so the term is its lit diffuse image, Lambert's (same albedo,
+    same shadow); the kernel is shaped by a Burley d of :data:`NEST_D` for the fit to grow."""
+    o = term.options
+    return _kernel_guess(jnp.asarray(p.albedo, jnp.float32), jnp.zeros(3, jnp.float32),
+                         np.full(3, NEST_D), o["profile"], o["taps"])
+
+
 SSSS = register(TermKind(
     name="ssss", summary="separable screen-space SSS: the lit diffuse blurred by two 1D passes",
     source="Jimenez et al. 2015, Separable Subsurface Scattering (CGF); SeparableSSS.h",
@@ -494,4 +510,5 @@ SSSS = register(TermKind(
                help="follow surface: a depth step of width/correction rejects a tap (0: off)"),
         shadows_option(), BIAS_OPTION,
     ),
-    build=ssss_term, shader=_shader, engine=_engine, gl=_gl))
+    build=ssss_term, shader=_shader, engine=_engine, gl=_gl,
+    nest={"lambert": Nesting(_from_lambert)}))

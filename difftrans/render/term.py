@@ -21,9 +21,12 @@ A **term** is one configured instance, a record of pure functions in the manner 
 * ``post(params, buffers, image, aux)`` (optional): a **screen-space stage** over the term's whole
   [Hk, Wk, 3] frame for one light (e.g. a separable screen-space blur), applied to the term's
   own output before the terms are summed; differentiable and batched over lights like ``render``;
-* ``penalty(params)`` (optional): a scalar regulariser the fitter adds to the loss (e.g. the
+* ``linear``: whether the image is jointly linear in the term's box coordinates (tables, ramps,
+  an albedo: checked by the tests for every term that says so);
+* ``penalty(params)`` (optional): a regulariser as a residual vector ``r``; the fitter adds Σ r²
+  to the loss (least-squares optimisers append ``r`` to the image residuals) — e.g. the
   smoothness of a lookup table; its weights are the term's options, so a weight is part of the
-  term's identity and can be chosen by cross-validation like any option).
+  term's identity and can be chosen by cross-validation like any option.
 
 A term's identity (hash, equality, the jit cache) is its structure: kind, params key and
 options — never its closures, which are a pure function of those.
@@ -45,8 +48,8 @@ import jax.numpy as jnp
 
 from .constraints import Constraint
 
-__all__ = ["Option", "Axis", "Param", "GLPost", "GLNeeds", "Term", "TermKind", "register", "kind",
-           "kinds", "KINDS", "freeze"]
+__all__ = ["Option", "Axis", "Param", "GLPost", "GLNeeds", "Nesting", "Term", "TermKind", "register",
+           "kind", "kinds", "KINDS", "freeze"]
 
 _TYPES = ("int", "float", "bool", "str", "int_pair")
 
@@ -262,6 +265,10 @@ class Term:
     #: the validated options the kind's factory was called with (for :meth:`rebuild`; ``options``
     #: is the canonical record, irrelevant options zeroed, which is the term's identity)
     settings: dict = field(default_factory=dict)
+    #: the term's image is jointly linear in its parameters' box coordinates
+    #: (:meth:`~difftrans.render.constraints.Constraint.to_box`), so a model of such terms is
+    #: image = A·z + b exactly and is fitted with one Jacobian (:mod:`difftrans.fit.linear`)
+    linear: bool = False
 
     @property
     def spec(self) -> TermKind:
@@ -301,6 +308,25 @@ class Term:
 
 
 @dataclass(frozen=True)
+class Nesting:
+    """How a term takes over a simpler (parent) term's image: ``make(term, parent_term,
+    parent_params)`` returns this term's parameters at which it renders what ``parent_term`` renders
+    with ``parent_params`` (wrap with w = 0 is Lambert; a two-sided wrap with no back colour is
+    wrap).
+
+    Attributes:
+        make: (term, parent term, parent params) -> this term's params (constrained values).
+        exact: the two images agree to float precision; False: only approximately (``note`` says
+            why, e.g. a table sampled bilinearly between texels cannot bend exactly at n·l = 0).
+        note: one line for reports when not exact.
+    """
+
+    make: Callable
+    exact: bool = True
+    note: str = ""
+
+
+@dataclass(frozen=True)
 class TermKind:
     """A registered kind of term: options, factory and export hooks.
 
@@ -316,6 +342,11 @@ class TermKind:
         tables: (term, params) -> list of lookup tables; None: one per :class:`Param` with axes.
         engine: (term, params) -> (engine.json entries, list of what does not map).
         gl: term -> :class:`GLNeeds`.
+        nest: {parent term kind: :class:`Nesting`}: how a term of this kind reproduces a term of
+            the parent kind (the fitter's warm start from a fitted parent model, see
+            :mod:`difftrans.render.nesting`).
+        off: (term, prior) -> params at which the term renders zero everywhere (an added term
+            switched off, e.g. depth-map transmission with a zero ramp); None: it cannot be.
     """
 
     name: str
@@ -328,6 +359,8 @@ class TermKind:
     tables: Callable | None = None
     engine: Callable | None = None
     gl: Callable = field(default=lambda term: GLNeeds())
+    nest: Mapping = field(default_factory=dict)
+    off: Callable | None = None
 
     def option(self, name: str) -> Option:
         for o in self.options:

@@ -300,6 +300,15 @@ def _gl(t) -> GLNeeds:
     return GLNeeds(depth_map=True, nearest_depth_ties=t.options["filtering"] == "nearest")
 
 
+def _off(term: Term, prior: Prior):
+    """A profile of zero weight, P(d) = Σ_i 0·exp(−d²/v_i) = 0: a zero tint (``skin``) or zero
+    fitted weights (``fitted``); the translucency keeps its initial guess."""
+    p = term.init(prior)
+    if term.options["profile"] == "skin":
+        return p._replace(tint=jnp.zeros_like(p.tint))
+    return p._replace(weights=jnp.zeros_like(p.weights))
+
+
 TRANSMITTANCE = register(TermKind(
     name="transmittance",
     summary="transmittance through shadow-map thickness, sum-of-Gaussians profile × "
@@ -316,4 +325,4 @@ TRANSMITTANCE = register(TermKind(
                help="lookup point moved into the surface, mm"),
         Option("filtering", "bilinear", "str", choices=FILTERS, help="depth-map taps"),
     ),
-    build=transmittance_term, shader=_shader, engine=_engine, gl=_gl))
+    build=transmittance_term, shader=_shader, engine=_engine, gl=_gl, off=_off))

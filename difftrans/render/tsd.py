@@ -44,7 +44,7 @@ from .numerics import dot, safe_div
 from .profiles import kernel_profile, kernel_profile_blocks, rounded
 from .sampling import bilinear, uv_to_texel
 from .separable import MAX_RADIUS, RADIUS_SIGMAS, blur_kernel
-from .term import GLNeeds, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Nesting, Option, Param, Term, TermKind, register
 
 __all__ = ["GaussTSD", "GaussiansTSD", "BurleyTSD", "tsd_term", "texel_irradiance",
            "prepare_blur", "blur_texture", "shade_light_map", "shader_lookup", "shader_passes",
@@ -183,9 +183,12 @@ def shade_light_map(p, buffers, light, sh, light_map, *, mix: bool, shadows: boo
 
 
 def _guess(prior: Prior, kernel: str, n_gauss: int):
-    albedo = albedo_guess(prior)
-    d = np.asarray(prior.burley_d, float)
-    mix = jnp.full(3, 0.15, jnp.float32)
+    return _kernel_guess(albedo_guess(prior), np.asarray(prior.burley_d, float),
+                         jnp.full(3, 0.15, jnp.float32), kernel, n_gauss)
+
+
+def _kernel_guess(albedo, d, mix, kernel: str, n_gauss: int):
+    """The parameters of a kernel about as wide as a Burley profile of shape d [3] (mm)."""
     if kernel == "gauss":
         return GaussTSD(albedo, jnp.asarray(np.maximum(d, 0.01), jnp.float32), mix)
     if kernel == "burley":
@@ -434,6 +437,34 @@ def _gl(t) -> GLNeeds:
     return GLNeeds(shadow_ties=o["shadows"] and o["mix"], texture_space=True)
 
 
+#: the Burley d (mm) the kernel of a term nested from Lambert with the mix on is shaped by (no
+#: prior there; at mix 1 it does not reach the image)
+NEST_D = 1.0
+#: the floor of the Gaussians' variances (mm²): the narrowest kernel without the mix
+NEST_VARIANCE = 1e-6
+
+
+def _from_lambert(term: Term, parent: Term, p) -> GaussTSD | GaussiansTSD | BurleyTSD:
+    """With the mix on, mix = 1: (1 − 1)·blur + 1·E·max(n·l, 0)·V, the sharp share with
+    Lambert's shadow, is Lambert exactly (the kernel, shaped by :data:`NEST_D`, is left for the
+    fit). Without it, the narrowest kernel (σ = 0 and d = 0 are the identity, variances at their
+    floor): the light map is the texel irradiance, looked up bilinearly at each sample's uv —
+    Lambert sampled at the atlas texels, not at the pixels."""
+    o = term.options
+    albedo = jnp.asarray(p.albedo, jnp.float32)
+    if o["mix"]:
+        return _kernel_guess(albedo, np.full(3, NEST_D), jnp.ones(3, jnp.float32), o["kernel"],
+                             o["n_gauss"])
+    off = jnp.zeros((0,), jnp.float32)
+    if o["kernel"] == "gauss":
+        return GaussTSD(albedo, jnp.zeros(3, jnp.float32), off)
+    if o["kernel"] == "burley":
+        return BurleyTSD(albedo, jnp.zeros(3, jnp.float32), off)
+    n = o["n_gauss"]
+    return GaussiansTSD(albedo, jnp.full((n,), NEST_VARIANCE, jnp.float32),
+                        jnp.full((n, 3), 1.0 / n, jnp.float32), off)
+
+
 TSD = register(TermKind(
     name="tsd", summary="texture-space diffusion: the light map blurred in UV space, per-channel widths",
     source="Borshukov & Lewis 2003; Green, GDC 2004; d'Eon & Luebke, GPU Gems 3 ch. 14",
@@ -446,4 +477,7 @@ TSD = register(TermKind(
         shadows_option(), BIAS_OPTION,
         Option("levels", 3, "int", lo=1, hi=8, help="texel-density levels of the stretch correction"),
     ),
-    build=tsd_term, shader=_shader, engine=_engine, gl=_gl))
+    build=tsd_term, shader=_shader, engine=_engine, gl=_gl,
+    nest={"lambert": Nesting(_from_lambert, exact=False, note=(
+        "exact with the mix on (mix = 1, the sharp share); without it the light map is Lambert "
+        "at the atlas texels, dilated and resampled bilinearly at the pixels' uv"))}))

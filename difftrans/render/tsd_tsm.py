@@ -58,10 +58,11 @@ from . import shadowmap
 from .constraints import Positive, Unit
 from .diffuse import BIAS_OPTION
 from .model import SHADOW_BIAS, Prior
+from .nesting import NestError
 from .numerics import saturate
 from .profiles import error, field, rounded
 from .sampling import bilinear, nearest, uv_to_texel
-from .term import GLNeeds, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Nesting, Option, Param, Term, TermKind, register
 from .tsd import (
     EDGES,
     TSD,
@@ -371,6 +372,22 @@ def _tsd_option(name: str) -> Option:
     return TSD.option(name)
 
 
+#: the falloff length (mm) of a term nested from tsd: about the objects' radius here (no prior
+#: there; at zero transmission it does not reach the image)
+NEST_FALLOFF = 10.0
+
+
+def _from_tsd(term: Term, parent: Term, p) -> GaussTSM | GaussiansTSM:
+    """Zero transmission τ: the carried light τ·Σ(…) is 0 and the term is its texture-space
+    diffusion, the parent's with its parameters (the same options: tsd's own code)."""
+    mine = {k: v for k, v in term.options.items() if k != "trans_bias"}
+    if mine != dict(parent.options):
+        raise NestError(f"{term.name}: a tsd_tsm term takes a tsd term of its own tsd options "
+                        f"{mine}, got {dict(parent.options)}.")
+    return (GaussTSM if term.options["kernel"] == "gauss" else GaussiansTSM)(
+        *p, jnp.zeros(3, jnp.float32), jnp.full((3,), NEST_FALLOFF, jnp.float32))
+
+
 TSD_TSM = register(TermKind(
     name="tsd_tsm",
     summary="texture-space diffusion + translucent shadow map: light entering on the lit side "
@@ -384,4 +401,5 @@ TSD_TSM = register(TermKind(
              _tsd_option("shadows"), BIAS_OPTION, _tsd_option("levels"),
              Option("trans_bias", SHADOW_BIAS, "float", lo=0.0, hi=100.0,
                     help="depth-map bias of the thickness, mm")),
-    build=tsd_tsm_term, shader=_shader, engine=_engine, gl=_gl))
+    build=tsd_tsm_term, shader=_shader, engine=_engine, gl=_gl,
+    nest={"tsd": Nesting(_from_tsd)}))

@@ -40,7 +40,7 @@ from .diffuse import ALBEDO, BIAS_OPTION, albedo_guess, shadows_option
 from .model import SHADOW_BIAS, Prior, front_visibility
 from .numerics import dot, saturate
 from .profiles import engine_block, error, field, rounded
-from .term import GLNeeds, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Nesting, Option, Param, Term, TermKind, register
 
 __all__ = ["TwoSidedParams", "twosided_term", "wrap_lobes", "ggx_lobe", "LOBES", "TWOSIDED",
            "UNREAL_WRAP", "UNREAL_LOBE_ALPHA"]
@@ -227,6 +227,42 @@ def _engine(t, p):
              "engines": engines}, missing)
 
 
+def _wrap_of_ramp(ramp, x):
+    """(albedo [3], wrap [3]) of the energy-normalised wrap a·max((x + w)/(1 + w)², 0) that
+    fits a baked ramp [K, 3] at its texels x [K, 1]: a least-squares line through the texels
+    above zero (its zero crossing −w, its slope a/(1 + w)²), clipped to the constraints; a ramp
+    that does not rise gets w = 1 and the albedo of its mean (a/4 over n·l ∈ [−1, 1])."""
+    on = (ramp > 1e-6 * jnp.max(ramp, axis=0, keepdims=True)).astype(ramp.dtype)
+    n = jnp.maximum(jnp.sum(on, axis=0), 1.0)
+    xm = jnp.sum(on * x, axis=0) / n
+    ym = jnp.sum(on * ramp, axis=0) / n
+    sxy = jnp.sum(on * (x - xm) * (ramp - ym), axis=0)
+    sxx = jnp.sum(on * (x - xm) ** 2, axis=0)
+    rises = (sxx > 0) & (sxy > 0)
+    slope = jnp.where(rises, sxy / jnp.maximum(sxx, 1e-30), 1.0)
+    wrap = jnp.where(rises, jnp.clip(ym / slope - xm, 0.0, 1.0), 1.0)
+    albedo = jnp.where(rises, slope * (1.0 + wrap) ** 2, 4.0 * jnp.mean(ramp, axis=0))
+    return jnp.clip(albedo, 0.0, 1.0), wrap
+
+
+def _from_wrap(term: Term, parent: Term, p) -> TwoSidedParams:
+    """A black transmission colour (the back term is 0) leaves the front lobe, the energy-
+    normalised wrap max((n·l + w)/(1 + w)², 0) with the same lit-side shadow: the ``energy`` wrap
+    with the same albedo and wrap exactly; the plain ``wrap`` variant, max((n·l + w)/(1 + w), 0),
+    with albedo·(1 + w) (exact while that is ≤ 1, clipped to 1 beyond); a baked ramp through a
+    least-squares line (:func:`_wrap_of_ramp`)."""
+    o = parent.options
+    if o["variant"] == "baked":
+        ramp = jnp.asarray(p.ramp, jnp.float32)
+        x = jnp.linspace(-1.0, 1.0, ramp.shape[0])[:, None]
+        albedo, wrap = _wrap_of_ramp(ramp, x)
+    else:
+        albedo, wrap = jnp.asarray(p.albedo, jnp.float32), jnp.asarray(p.wrap, jnp.float32)
+        if o["variant"] == "wrap":
+            albedo = jnp.minimum(albedo * (1.0 + wrap), 1.0)
+    return TwoSidedParams(albedo, wrap, jnp.zeros(3, jnp.float32))
+
+
 TWOSIDED = register(TermKind(
     name="twosided",
     summary="two-sided wrap: per-channel wrap on the lit side, a transmission colour wrapping "
@@ -239,4 +275,8 @@ TWOSIDED = register(TermKind(
                     help="GGX alpha of the back-side lobe (Unreal: 0.6)"),
              shadows_option(), BIAS_OPTION),
     build=twosided_term, shader=_shader, engine=_engine,
-    gl=lambda t: GLNeeds(shadow_ties=t.options["shadows"])))
+    gl=lambda t: GLNeeds(shadow_ties=t.options["shadows"]),
+    nest={"wrap": Nesting(_from_wrap, exact=False, note=(
+        "exact from the energy-normalised wrap (the two-sided front lobe); from the plain wrap "
+        "variant only where albedo (1 + w) <= 1 (the albedo is clipped to 1 beyond), from a baked "
+        "ramp through a fitted line"))}))

@@ -30,10 +30,15 @@ Parametrisations (``vl_form``):
   table non-negative for every v·l (and monotone coefficients make it monotone in n·l). ``prepare``
   expands it to the K_nl × K_vl(× K_t) table the shader samples (exported as that texture).
 
-Regularisation (the term's ``penalty``, added to the loss by the fitter): the scale-free
-roughness of the expanded table along each axis a,
+Regularisation (the term's ``penalty``, added to the loss by the fitter): the roughness of the
+expanded table along each axis a,
 
-    P = Σ_a w_a · mean((Δ²_a T)²) / mean(T²),   Δ²_a = second difference along axis a,
+    P = Σ_a w_a · mean((Δ²_a T)²),   Δ²_a = second difference along axis a,
+
+in the table's own unit (T is a unitless reflectance, so P is in the loss's units per unit of
+squared reflectance curvature). It is not divided by the table's own scale: a normaliser that
+depends on T rewards inflating the texels no light constrains (a converged least-squares fit
+found that: mean(T²) grew and the "smooth" table generalised worse than a free one).
 
 with w_a = ``smooth_nl``, ``smooth_vl``, ``smooth_t`` (defaults 0.003, 0.03, 0.003: the weights
 nested cross-validation chose in every outer fold on the skin sphere, 32², 6 training lights per
@@ -78,12 +83,12 @@ from .diffuse import BIAS_OPTION, shadows_option, wrap_function, wrap_term
 from .lights import DIRECTIONAL, LightArrays
 from .model import SHADOW_BIAS, Prior, front_visibility
 from .numerics import dot
-from .ramps import lut2d_lookup
+from .ramps import lut2d_lookup, ramp_lookup
 from .tables import table_of
-from .term import Axis, GLNeeds, Option, Param, Term, TermKind, register
+from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind, register
 
 __all__ = ["VLutTable", "VLutPoly", "VL_FORMS", "vlut_term", "lut3d_lookup", "bernstein_basis",
-           "smoothness_penalty", "table_axes", "lut_from_model", "VLUT"]
+           "smoothness_penalty", "smoothness_residuals", "table_axes", "lut_from_model", "VLUT"]
 
 VL_FORMS = ("grid", "poly")
 #: the passes a model may read for :func:`lut_from_model` (single surface points, one light)
@@ -142,7 +147,7 @@ def _second_difference_ms(x, axis: int):
 
 
 def smoothness_penalty(table, weights):
-    """Σ_a w_a · mean((Δ²_a T)²) / mean(T²) over the table's lookup axes (n·l, v·l[, t]).
+    """Σ_a w_a · mean((Δ²_a T)²) over the table's lookup axes (n·l, v·l[, t]).
 
     Args:
         table: [K_nl, K_vl(, K_t), C].
@@ -150,17 +155,35 @@ def smoothness_penalty(table, weights):
             fewer than 3 texels has no second difference and adds 0.
 
     Returns:
-        a scalar ≥ 0, unchanged when the table is scaled (the mean square normalises it).
+        a scalar ≥ 0, quadratic in the table (scaling T by c scales it by c²).
     """
     n_axes = table.ndim - 1
     if len(weights) != n_axes:
         raise ValueError(f"weights: need one weight per table axis ({n_axes}), got {len(weights)}.")
-    # the table's mean square (+ a floor: an all-zero table is perfectly smooth, not NaN)
-    ms = jnp.mean(table * table) + 1e-12
     total = 0.0
     for a in range(n_axes):
         total = total + weights[a] * _second_difference_ms(table, a)
-    return total / ms
+    return total
+
+
+def smoothness_residuals(table, weights):
+    """The residual vector whose sum of squares is :func:`smoothness_penalty` (the term's
+    ``penalty``, so that least-squares optimisers see the regulariser): per axis a the second
+    differences × √(w_a / count_a): linear in the table, so a least-squares fit of a linear
+    model stays linear."""
+    n_axes = table.ndim - 1
+    if len(weights) != n_axes:
+        raise ValueError(f"weights: need one weight per table axis ({n_axes}), got {len(weights)}.")
+    out = [jnp.zeros((0,), table.dtype)]
+    for a in range(n_axes):
+        n = table.shape[a]
+        if n < 3:
+            continue
+        d2 = (jax.lax.slice_in_dim(table, 2, n, axis=a) - 2.0 * jax.lax.slice_in_dim(table, 1, n - 1, axis=a)
+              + jax.lax.slice_in_dim(table, 0, n - 2, axis=a))
+        # √w with w ≥ 0 (a weight of 0 gives zero residuals); the weights are never differentiated
+        out.append((d2 * jnp.sqrt(jnp.maximum(weights[a], 0.0) / d2.size)).reshape(-1))
+    return jnp.concatenate(out)
 
 
 def table_axes(options: dict) -> tuple[Axis, ...]:
@@ -265,12 +288,12 @@ def vlut_term(table_size: tuple[int, int] = (16, 8), slices: int = 0,
     penalty = None
     if any(w > 0 for w in weights):
         def penalty(p):
-            return smoothness_penalty(table_of_params(p), weights)
+            return smoothness_residuals(table_of_params(p), weights)
 
     passes = ({"shadow_map"} if shadows else set()) | ({"depth_map"} if slices else set())
     return Term(kind="vlut", name=name, params=params, init=init, render=render,
                 prepare=lambda p, buffers: table_of_params(p), penalty=penalty,
-                passes=frozenset(passes), options=options)
+                passes=frozenset(passes), options=options, linear=True)
 
 
 def _expand(coef, basis):
@@ -376,6 +399,36 @@ def lut_from_model(model, params: dict, term: Term | None = None, *, radius: flo
     basis = np.asarray(bernstein_basis(k_vl, o["vl_degree"]), np.float64)
     coef = np.einsum("kj,ij...->ik...", np.linalg.pinv(basis), table)
     return VLutPoly(jnp.asarray(_valid(coef, o["monotone"], floor)))
+
+
+# ---------------------------------------------------------------------------------------------
+# nesting: the table holds wrap lighting
+# ---------------------------------------------------------------------------------------------
+
+
+def _wrap_column(parent: Term, p, k_nl: int):
+    """[K_nl, 3] the wrap term's lighting function albedo·f(n·l) (a baked ramp: the ramp
+    itself) at the table's n·l texels."""
+    nl = jnp.linspace(-1.0, 1.0, k_nl)
+    variant = parent.options["variant"]
+    if variant == "baked":
+        return ramp_lookup(jnp.asarray(p.ramp, jnp.float32), nl, -1.0, 1.0)
+    return wrap_function(nl[:, None], jnp.asarray(p.wrap, jnp.float32), variant) * jnp.asarray(
+        p.albedo, jnp.float32)
+
+
+def _from_wrap(term: Term, parent: Term, p) -> VLutTable | VLutPoly:
+    """The table of the wrap function, T(n·l_i, v·l, t) = albedo·f(n·l_i) in every v·l column
+    and thickness slice (``poly``: every Bernstein coefficient, whose basis sums to 1), with
+    wrap's lit-side shadow: wrap lighting wherever f is linear across a texel interval (the
+    lookup is bilinear), i.e. everywhere but the interval around the kink at n·l = −w."""
+    o = term.options
+    k_nl, k_vl = o["table_size"]
+    poly = o["vl_form"] == "poly"
+    tail = (o["slices"],) if o["slices"] else ()
+    f = _wrap_column(parent, p, k_nl).reshape((k_nl, 1) + (1,) * len(tail) + (3,))
+    shape = (k_nl, o["vl_degree"] + 1 if poly else k_vl) + tail + (3,)
+    return (VLutPoly if poly else VLutTable)(jnp.broadcast_to(f, shape))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -494,4 +547,8 @@ VLUT = register(TermKind(
         shadows_option(), BIAS_OPTION,
     ),
     build=vlut_term, tables=_tables, shader=_shader, engine=_engine,
-    gl=lambda t: GLNeeds(depth_map=bool(t.options["slices"]), shadow_ties=t.options["shadows"])))
+    gl=lambda t: GLNeeds(depth_map=bool(t.options["slices"]), shadow_ties=t.options["shadows"]),
+    nest={"wrap": Nesting(_from_wrap, exact=False, note=(
+        "the table is sampled bilinearly in n.l, so the wrap function's kink at n.l = -w is cut "
+        "across the texel interval around it (exact only when a texel sits on it, e.g. w = 0 "
+        "with an odd n.l count)"))}))

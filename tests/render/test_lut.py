@@ -135,14 +135,14 @@ def test_penalty_is_zero_exactly_for_tables_linear_along_each_axis():
         bumped = table.copy()
         bumped[2, 2] += 1.0
         assert float(smoothness_penalty(jnp.asarray(bumped, jnp.float32), w)) > 0.0
-    # curved along v·l only: only the v·l weight sees it; the penalty is scale-free
+    # curved along v·l only: only the v·l weight sees it; the penalty is quadratic in the table
     curved = np.stack([1 + (j[..., 0] - 2.0) ** 2] * 3, -1).astype(np.float32)
     assert float(smoothness_penalty(jnp.asarray(curved), (1.0, 0.0))) == 0.0
     pv = float(smoothness_penalty(jnp.asarray(curved), (0.0, 1.0)))
     assert pv > 0
-    assert float(smoothness_penalty(jnp.asarray(7.5 * curved), (0.0, 1.0))) == pytest.approx(pv, rel=1e-5)
-    # the reference value: mean (Δ²)² / mean T² with Δ² = 2 at every interior v·l texel
-    assert pv == pytest.approx(4.0 / float(np.mean(curved.astype(float) ** 2)), rel=1e-5)
+    assert float(smoothness_penalty(jnp.asarray(7.5 * curved), (0.0, 1.0))) == pytest.approx(7.5 ** 2 * pv, rel=1e-5)
+    # the reference value: mean (Δ²)² with Δ² = 2 at every interior v·l texel
+    assert pv == pytest.approx(4.0, rel=1e-5)
 
 
 def test_term_penalty_uses_its_weight_options():
@@ -351,15 +351,23 @@ class _Inputs:
 
 @dataclass
 class _Data:
-    """The fields of a FitData that choose_weights reads."""
+    """The fields of a FitData that choose_weights (through run_fit) reads."""
 
     inputs: _Inputs
-    train: tuple
+    fit_lights: tuple
     targets: np.ndarray
     weight: np.ndarray
     exposure: float
     prior: object
     folds: tuple = ()
+    halves: tuple | None = None
+
+    @property
+    def film(self):
+        return np.ones_like(self.weight)
+
+    def light_exposures(self):
+        return np.full(len(self.fit_lights), self.exposure, np.float32)
 
 
 def test_weights_are_chosen_by_cross_validation_on_training_lights_only(few_directions):
