@@ -385,11 +385,11 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
                                             "the smallest of 16/64/256 whose held-out look the larger ones do not move")] = str(defaults.TRAIN_SPP),
         score_spp: Annotated[int, typer.Option("--score-spp", help="spp of the scoring reference (the cap when adaptive)")] = defaults.SCORE_SPP,
         res: ResOpt = None,
-        steps: Annotated[int, typer.Option(help="optimiser step budget")] = defaults.STEPS,
-        optimizer: Annotated[str, typer.Option(help="adam|lbfgs|lm")] = defaults.OPTIMIZER,
+        steps: Annotated[int, typer.Option(help="iteration cap of each fit (a cap, not a schedule: the fit stops earlier on its convergence test)")] = defaults.STEPS,
+        optimizer: Annotated[str, typer.Option(help="auto|lm|lbfgsb|adam|lbfgs; auto: projected Levenberg-Marquardt in box coordinates for linear or small models, L-BFGS-B for large ones")] = defaults.OPTIMIZER,
         restarts: Annotated[int, typer.Option(help="random restarts (fit stability)")] = 0,
         seed: Annotated[int, typer.Option(help="seed of the random restarts")] = 0,
-        loss: Annotated[str, typer.Option(help="log|srgb|l2|flip")] = defaults.LOSS,
+        loss: Annotated[str, typer.Option(help="lab|log|srgb|l2|flip; lab: the score's own debiased CIELAB error (per-light exposure, smooth clip) on the two training halves")] = defaults.LOSS,
         lr: Annotated[float, typer.Option(help="Adam learning rate")] = defaults.LR,
         supersample: Annotated[int, typer.Option(help="k×k sub-samples per pixel")] = defaults.SUPERSAMPLE,
         shadow_res: Annotated[int, typer.Option(help="light-space map texels per side")] = defaults.SHADOW_RESOLUTION,
@@ -401,8 +401,16 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
         target: Annotated[float, typer.Option(help="half-width the adaptive references aim for (look score)")] = defaults.TARGET_HALF_WIDTH,
         margin: Annotated[float, typer.Option(help="auto: the cheapest candidate within this debiased ΔE*ab of the best (paired interval)")] = defaults.MARGIN,
         regularise: Annotated[str, typer.Option(help="penalty weights of regularised models (lut): fixed | cv (nested cross-validation per fold)")] = "fixed",
+        nest: Annotated[bool, typer.Option(help="also start each fit from its parent family's fit (e.g. lut from wrap, wrap from lambert); --no-nest: its own starts only")] = True,
         overwrite: OverwriteOpt = False):
-    """Fit a trick to Mitsuba ground truth; write params.json, report.json and report.md."""
+    """Fit a trick to Mitsuba ground truth; write params.json, report.json and report.md.
+
+    The loss (default lab) is the score's own quantity: the debiased CIELAB error after the
+    score's exposure and clip, measured on two independent training renders. Each fit stops when
+    its loss stops falling and no first-order descent is left (--steps only caps it). Each family
+    also starts from its fitted parent nested into it (at the parameters where it renders the
+    parent's image) and never returns a fit whose training loss is above its best start;
+    between distinct optima of several starts it chooses on held-out training lights."""
     from .fit import FitConfig, fit_scene, write_outputs
     from .fit.report import fit_output_names
     from .imageio import OutputFolder
@@ -421,6 +429,7 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
         cfg = FitConfig(spp=spp, score_spp=score_spp, steps=steps, optimizer=optimizer,
                         restarts=restarts, seed=seed, loss=loss, lr=lr, folds=_folds(folds),
                         adaptive=adaptive, target=target, margin=margin, regularise=regularise,
+                        nest=nest,
                         passes=PassOptions(supersample=supersample, shadow_resolution=shadow_res,
                                            uv_resolution=uv_res)).validate()
         options = _parse_options(option, model)

@@ -24,11 +24,14 @@ SCORE_SEED = 1001
 #: sampler seed of the fog backdrop layer (L0)
 BACKDROP_SEED = 7
 
-#: optimiser step budget, Adam's peak learning rate, the loss, relative-change convergence tolerance
+#: the optimiser's iteration cap (fits stop on their convergence test; see difftrans.fit.optimize),
+#: Adam's learning rate, the optimiser (``auto``: Levenberg–Marquardt for small models, L-BFGS-B
+#: for tables), the loss (``lab``: the score's debiased CIELAB error), the relative decrease that
+#: counts as converged
 STEPS = 300
 LR = 0.05
-OPTIMIZER = "adam"
-LOSS = "log"
+OPTIMIZER = "auto"
+LOSS = "lab"
 TOL = 1e-5
 
 #: k×k camera rays per pixel of the G-buffer (models box-filter them like the film)

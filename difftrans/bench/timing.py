@@ -93,11 +93,12 @@ def forward_point(model, params, inputs, repeats: int, *, return_compiled: bool 
 
 
 def _loss_data(model, params, inputs, loss: str):
-    """(objective, u0, data): the fitting objective of :func:`difftrans.fit.fitting.objectives`
-    with targets = the model's own images at 1.2× its parameters' render (the cost of the loss
-    does not depend on the target values)."""
-    from ..fit.fitting import objectives
-    from ..fit.losses import exposure_of
+    """(objective, u0, data): the fitting objective of :func:`difftrans.fit.solve.objectives`
+    (unconstrained coordinates) with targets = the model's own images at 1.2× its parameters'
+    render, encoded as the fit encodes them (the cost of the loss does not depend on the target
+    values)."""
+    from ..fit.losses import encoded_targets, exposure_of
+    from ..fit.solve import objectives
     from ..render.buffers import resolve
     from ..render.constraints import to_unconstrained
 
@@ -106,9 +107,13 @@ def _loss_data(model, params, inputs, loss: str):
     weight = resolve(s.mask[..., None], s.supersample)[..., 0]
     targets = 1.2 * jax.jit(model.render_lights)(params, inputs.buffers, inputs.lights)
     n = targets.shape[0]
-    exposure = jnp.asarray(exposure_of(np.asarray(targets), np.asarray(weight)), jnp.float32)
-    data = (inputs.buffers, inputs.lights, targets, jnp.broadcast_to(weight, (n,) + weight.shape),
-            exposure, jnp.ones_like(weight))
+    weights = jnp.broadcast_to(weight, (n,) + weight.shape)
+    k = exposure_of(np.asarray(targets), np.asarray(weight))
+    # per light for ``lab``, one scalar for the other losses (as the fitter's batch)
+    exposure = jnp.full((n,), k, jnp.float32) if loss == "lab" else jnp.float32(k)
+    encoded, offset = encoded_targets(targets, loss, exposure, None, weights)
+    data = (inputs.buffers, inputs.lights, encoded, weights, exposure, jnp.ones_like(weight),
+            jnp.asarray(offset, jnp.float32))
     return objective, to_unconstrained(model.constraints, params), data
 
 

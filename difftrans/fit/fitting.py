@@ -15,8 +15,15 @@ Flow (every stage cached):
    (held-out lights get weight 0 in the loss, so every fold has the same shapes and reuses one
    compiled step) and renders its held-out ones; a final fit on all lights gives the parameters a
    user exports. ``folds = 0``: the scene's own split (train / held-out lights), one fit.
-   Each fit starts from the physical guess plus ``restarts`` random starts and keeps the best
-   iterate by training loss.
+   The loss is the score's own quantity by default (``lab``: the debiased CIELAB error of the two
+   training halves, :mod:`difftrans.fit.losses`); the optimiser stops on a convergence test, the
+   step budget only caps it (:mod:`difftrans.fit.optimize`).
+   **Starts**: the model's physical guess, its **parent's fit nested** into it (the registry's
+   simpler model it contains, fitted on the same fold: :mod:`difftrans.render.nesting`),
+   ``restarts`` random starts and any given ones. A fit never returns an iterate whose training
+   loss is above the best start's; among the starts' fits that meet that, distinct optima are
+   chosen by **inner validation** (fitted again on part of the fold's training lights from the
+   same start, scored on the rest), never by training loss (:func:`choose_start`).
 4. **Scores** of the held-out images (:class:`~difftrans.fit.scoring.Scorer`): debiased error and
    look score with intervals over tiles × lights, per direction class, plain ΔE00 / JND / FLIP,
    the ceiling; the Lambert baseline is fitted and scored the same way.
@@ -39,14 +46,17 @@ from .. import defaults
 from ..paramsfile import flatten_params
 from ..passes import PassOptions, SceneInputs, build_coverage, build_inputs
 from ..render.buffers import resolve
-from ..render.constraints import count_params, to_constrained, to_unconstrained
+from ..render.constraints import (
+    count_params,
+)
 from ..render.model import Model, Prior, prior_from_scene
 from ..scene import Scene
-from ..truth import render_halves, render_progressive, render_truth
+from ..truth import render_halves, render_progressive
 from .folds import make_folds
-from .losses import LOSSES, exposure_of, image_loss, loss_norm, ramp_smoothness, residuals
-from .optimize import OPTIMIZERS, FitResult, run_optimizer
+from .losses import LOSSES, exposure_of, light_exposures
+from .optimize import OPTIMIZERS, FitResult
 from .scoring import COVERAGE_SUPERSAMPLE, Scorer, Scores, direction_class, light_angles
+from .solve import batch_offset, loss_at, objectives, run_fit
 
 __all__ = ["FitConfig", "FitData", "ModelFit", "prepare_data", "synthetic_data", "fit_model",
            "forward_ms", "flatten_params", "render_named", "score_mask", "jitted", "objectives",
@@ -61,13 +71,16 @@ class FitConfig:
         spp: samples per pixel of the training ground truth.
         score_spp: samples per pixel of the scoring references (both halves together): the cap
             when ``adaptive``, else the fixed count.
-        steps: optimiser step budget.
-        optimizer: ``adam``, ``lbfgs`` or ``lm``.
-        lr: Adam's peak learning rate.
-        loss: ``log``, ``srgb``, ``l2`` or ``flip`` (see :mod:`difftrans.fit.losses`).
-        restarts: random initial guesses in addition to the physical one.
+        steps: the optimiser's iteration cap (it stops earlier on its convergence test).
+        optimizer: ``auto`` (``lm`` for small models, ``lbfgsb`` for tables), ``lm``,
+            ``lbfgsb``, ``adam`` or ``lbfgs`` (see :mod:`difftrans.fit.optimize`).
+        lr: Adam's learning rate.
+        loss: ``lab`` (the score's debiased CIELAB error), ``log``, ``srgb``, ``l2`` or ``flip``
+            (see :mod:`difftrans.fit.losses`).
+        restarts: random initial guesses in addition to the physical one and the parent's fit.
         seed: seed of the random starts (and of the bootstrap).
-        tol: relative loss change that counts as converged.
+        tol: relative decrease that counts as converged.
+        nest: also start from the parent model's fit (:mod:`difftrans.render.nesting`).
         smoothness: weight of the ramp smoothness regulariser.
         passes: pass resolutions (supersampling, shadow-map and UV resolution).
         truth_seed: stream seed of the training ground truth.
@@ -111,6 +124,7 @@ class FitConfig:
     bootstrap: int = 2000
     pass_spp: int | None = None
     regularise: str = "fixed"
+    nest: bool = True
 
     def validate(self):
         if self.optimizer not in OPTIMIZERS:
@@ -138,6 +152,8 @@ class FitConfig:
         if self.tol < 0 or self.smoothness < 0 or self.margin < 0:
             raise ValueError(f"tol: tolerance, smoothness and margin must be >= 0, got tol {self.tol!r}, "
                              f"smoothness {self.smoothness!r}, margin {self.margin!r}.")
+        if not isinstance(self.nest, bool):
+            raise ValueError(f"nest: expected true or false, got {self.nest!r}.")
         if self.regularise not in ("fixed", "cv"):
             raise ValueError(f"regularise: use 'fixed' or 'cv', got {self.regularise!r}.")
         if self.pass_spp is not None and (isinstance(self.pass_spp, bool) or not isinstance(self.pass_spp, int)
@@ -170,6 +186,10 @@ class FitData:
         weight: [H, W] the loss and score weight (aligned coverage, see :mod:`.scoring`).
         film: [H, W] the scale from the model's pixel-centre coverage to the film's.
         prior: the prior the models were built with (measured thickness range).
+        halves: (a, b) [Lf, H, W, 3] two independent training renders whose mean is ``targets``
+            (the ``lab`` loss's dual-buffer product), or None (one render: a plain loss).
+        exposures: [Lf] the ``lab`` loss's exposure per light (None: from the targets).
+        memo: the fits' shared cache (parent fits, image Jacobians; see :func:`fit_model`).
     """
 
     scene: Scene
@@ -186,6 +206,32 @@ class FitData:
     train_spp: int = 0
     #: False for :func:`synthetic_data` (nothing to render: references cannot be refined)
     rendered: bool = True
+    halves: tuple | None = None
+    exposures: np.ndarray | None = None
+    #: fits and image Jacobians shared by the fits on this data (parents fitted once, nested
+    #: into every child): never copied by ``dataclasses.replace``, so changed data starts empty
+    memo: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def light_exposures(self) -> np.ndarray:
+        """[Lf] the per-light exposure of the ``lab`` loss (:func:`~.losses.light_exposures`)."""
+        if self.exposures is None:
+            self.exposures = light_exposures(self.targets, self.weight, self.halves)
+        return self.exposures
+
+    def subset(self, names) -> FitData:
+        """The data restricted to the lights ``names``: their targets, halves and exposures, one
+        fold that fits them and scores them (the oracle's per-light data: the capacity of a
+        family on the light it sees)."""
+        names = tuple(names)
+        key = ("subset", names)
+        if key not in self.memo:  # one subset per light set: its own fits' memo is kept too
+            idx = [self.fit_lights.index(n) for n in names]
+            self.memo[key] = replace(
+                self, fit_lights=names, targets=self.targets[idx],
+                halves=None if self.halves is None else tuple(h[idx] for h in self.halves),
+                exposures=self.light_exposures()[idx], folds=((names, names),),
+                scorer=self.scorer.restrict(names))
+        return self.memo[key]
 
     # ---- views used by reports, study and bench --------------------------------------------
     @property
@@ -239,6 +285,10 @@ class ModelFit:
     restarts: dict = field(default_factory=dict)
     #: per fold (and ``"final"``) the penalty weights chosen by nested cross-validation
     regularisation: dict = field(default_factory=dict)
+    #: starts per fit (the physical guess, the nested parent, random and given ones)
+    n_starts: int = 1
+    #: the registry parent whose fit was nested into the starts (None: a root, or nesting off)
+    parent: str | None = None
 
     @property
     def heldout_scores(self) -> list:
@@ -340,16 +390,30 @@ def prepare_data(scene: Scene, passes, cfg: FitConfig) -> FitData:
     inputs = build_inputs(scene, passes, cfg.passes)
     weight, film = _alignment(scene, inputs)
     t0 = time.perf_counter()
-    truth = render_truth(scene, fit_lights, spp=cfg.spp, seed=cfg.truth_seed, desc="ground truth")
+    train = render_halves(scene, fit_lights, spp=cfg.spp, seed=cfg.truth_seed,
+                          pass_spp=training_pass_spp(scene, cfg), desc="ground truth (two halves)")
     first = min(cfg.min_score_spp, cfg.score_spp) if cfg.adaptive else cfg.score_spp
     halves = render_halves(scene, scored, spp=first, seed=defaults.SCORE_SEED, pass_spp=cfg.pass_spp,
                            desc="scoring reference")
     truth_seconds = time.perf_counter() - t0
-    exposure = exposure_of(truth.images, weight)
-    return FitData(scene=scene, inputs=inputs, fit_lights=fit_lights, targets=truth.images,
+    targets = (0.5 * (train.a + train.b)).astype(np.float32)
+    return FitData(scene=scene, inputs=inputs, fit_lights=fit_lights, targets=targets,
                    folds=folds, scorer=_scorer(scene, scored, halves, weight, film, cfg),
-                   weight=weight, film=film, exposure=exposure, prior=measured_prior(scene, inputs),
-                   truth_seconds=truth_seconds, train_spp=cfg.spp)
+                   weight=weight, film=film, exposure=exposure_of(targets, weight),
+                   prior=measured_prior(scene, inputs), truth_seconds=truth_seconds,
+                   train_spp=int(np.min(train.spp)), halves=(train.a, train.b),
+                   exposures=light_exposures(targets, weight, (train.a, train.b)))
+
+
+def training_pass_spp(scene: Scene, cfg: FitConfig) -> int:
+    """Samples per pass of the training renders: ``cfg.pass_spp``, else the truth layer's default
+    for the resolution, halved until two passes (one per half) fit in ``cfg.spp``."""
+    from ..truth.settings import default_pass_spp
+
+    p = cfg.pass_spp or default_pass_spp(scene)
+    while p > 1 and 2 * p > cfg.spp:
+        p //= 2
+    return int(p)
 
 
 def synthetic_data(scene: Scene, model: Model, params: dict, cfg: FitConfig, passes=()) -> FitData:
@@ -403,34 +467,6 @@ def forward_ms(model: Model, params, inputs: SceneInputs, repeats: int = 5) -> f
     return float(np.median(times))
 
 
-@lru_cache(maxsize=64)
-def objectives(model: Model, loss: str, smoothness: float = 0.0):
-    """(objective(u, data), residual_fn(u, data)): the fitting loss of unconstrained parameters
-    over ``data = (buffers, lights, targets, weight [L, H, W], exposure, film [H, W])`` and its
-    residual vector; the same functions (and so the same compiled steps) for every fold."""
-    cons = model.constraints
-
-    def predict(u, data):
-        buffers, lights, _, _, _, film = data
-        p = to_constrained(cons, u)
-        return p, model.render_lights(p, buffers, lights) * film[None, :, :, None]
-
-    def objective(u, data):
-        _, _, targets, weight, exposure, _ = data
-        p, pred = predict(u, data)
-        value = image_loss(pred, targets, weight, loss, exposure)
-        if smoothness > 0:
-            value = value + smoothness * ramp_smoothness(p, cons)
-        return value + model.penalty(p)
-
-    def residual_fn(u, data):
-        _, _, targets, weight, exposure, _ = data
-        _, pred = predict(u, data)
-        return residuals(pred, targets, weight, loss, exposure) / jnp.sqrt(loss_norm(weight, pred.shape))
-
-    return objective, residual_fn
-
-
 def render_named(model, params, inputs: SceneInputs, names) -> np.ndarray:
     """[len(names), H, W, 3] images; every light is rendered by one compiled call (the same
     program serves held-out, training and restart scoring), then the named ones are taken."""
@@ -438,116 +474,236 @@ def render_named(model, params, inputs: SceneInputs, names) -> np.ndarray:
     return images[[inputs.light_names.index(n) for n in names]]
 
 
-def _starts(model: Model, prior: Prior, cfg: FitConfig, init: dict | None) -> list:
-    starts = [init if init is not None else model.init(prior)]
+@dataclass(frozen=True)
+class Start:
+    """One start of a fit: a label (``init``, ``parent <model>``, ``random k``, ``given k``) and
+    its parameters (constrained values)."""
+
+    label: str
+    params: dict
+
+
+def _parent_fit(model: Model, data: FitData, cfg: FitConfig, memo: dict, final: bool):
+    """(the parent model, its fit on ``data``'s folds, and on all lights when ``final``), fitted
+    once per memo; (None, None) for a root or without ``cfg.nest``."""
+    from ..render.nesting import NestError, parent_model
+
+    if not cfg.nest:
+        return None, None
+    parent = parent_model(model, data.prior)
+    if parent is None:
+        return None, None
+    pcfg = _parent_config(cfg)
+    fit = memo.get((parent.key, pcfg))
+    if fit is None:
+        fit = fit_model(parent, data, pcfg, desc=f"{parent.name} (parent of {model.name})",
+                        final=False, parents=memo)
+    if final and fit.params is None:
+        fit = fit_final(fit, data, pcfg, desc=f"{parent.name} (parent of {model.name})", parents=memo)
+    memo[(parent.key, pcfg)] = fit
+    try:
+        from ..render.nesting import nest_plan
+
+        nest_plan(model, parent)
+    except NestError:
+        return None, None
+    return parent, fit
+
+
+def _parent_config(cfg: FitConfig) -> FitConfig:
+    """A parent is fitted like its child, without random restarts or chosen penalty weights."""
+    return replace(cfg, restarts=0, regularise="fixed")
+
+
+def _starts(model: Model, data: FitData, cfg: FitConfig, init: dict | None, parent=None,
+            parent_params: dict | None = None, given=()) -> list[Start]:
+    from ..render.nesting import nest_params
+
+    starts = [Start("init", init if init is not None else model.init(data.prior))]
+    if parent is not None and parent_params is not None:
+        starts.append(Start(f"parent {parent.name}", nest_params(model, parent, parent_params, data.prior)))
     key = jax.random.PRNGKey(cfg.seed)
-    for k in jax.random.split(key, cfg.restarts) if cfg.restarts else []:
-        starts.append(model.random_init(k, prior))
+    for i, k in enumerate(jax.random.split(key, cfg.restarts) if cfg.restarts else []):
+        starts.append(Start(f"random {i + 1}", model.random_init(k, data.prior)))
+    starts += [Start(f"given {i + 1}", p) for i, p in enumerate(given)]
     return starts
 
 
-def _fit(model: Model, data: FitData, cfg: FitConfig, train_names, starts, desc: str) -> list[FitResult]:
-    """Optimise from each start on the lights ``train_names`` (others weight 0)."""
-    objective, residual_fn = objectives(model, cfg.loss, float(cfg.smoothness))
-    on = np.asarray([n in train_names for n in data.fit_lights], np.float32)
-    weight = on[:, None, None] * np.asarray(data.weight)[None]
-    jdata = (data.inputs.buffers, data.inputs.subset(data.fit_lights), jnp.asarray(data.targets),
-             jnp.asarray(weight), jnp.asarray(data.exposure, jnp.float32), jnp.asarray(data.film))
-    out = []
-    for i, p0 in enumerate(starts):
-        u0 = to_unconstrained(model.constraints, p0)
-        out.append(run_optimizer(cfg.optimizer, objective, residual_fn, u0, jdata, steps=cfg.steps,
-                                 lr=cfg.lr, tol=cfg.tol,
-                                 desc=desc + (f" start {i}" if len(starts) > 1 else "")))
-    return out
+#: two starts' fits whose training losses differ by at most this share of the sum of squares
+#: are the same optimum (no inner validation between them)
+SAME_OPTIMUM = 1e-3
 
 
-def _best(results: list[FitResult]) -> int:
-    return int(np.argmin([r.best_loss if np.isfinite(r.best_loss) else np.inf for r in results]))
+def choose_start(model: Model, data: FitData, cfg: FitConfig, lights, starts: list[Start],
+                 results: list, desc: str = "fit", memo: dict | None = None) -> tuple[int, dict]:
+    """(index of the chosen start's fit, a JSON-able report).
+
+    Only fits whose training loss is at most the best *start's* training loss are eligible (a fit
+    never ends above its best start). Eligible fits within :data:`SAME_OPTIMUM` of each other
+    are one optimum (the lowest loss represents it). Between distinct optima the choice is by
+    **inner validation**: each optimum's start is fitted again on inner folds of ``lights``
+    (:func:`~difftrans.fit.folds.make_folds`, at most 3) and its loss on each fold's other
+    lights summed; the lowest wins. With one training light, by training loss.
+    """
+    from .folds import make_folds
+    from .scoring import light_angles
+
+    res = [r for r, _ in results]
+    start_losses = np.asarray([r.start_loss for r in res], float)
+    final = np.asarray([r.best_loss if np.isfinite(r.best_loss) else np.inf for r in res], float)
+    report = {"starts": [s.label for s in starts], "start_losses": start_losses.tolist(),
+              "final_losses": final.tolist(), "method": "training loss"}
+    finite0 = start_losses[np.isfinite(start_losses)]
+    bar = float(finite0.min()) if finite0.size else np.inf
+    scale = max(abs(float(np.min(final))), 1e-30) if np.isfinite(final).any() else 1.0
+    eligible = [i for i in range(len(res)) if final[i] <= bar + 1e-6 * scale]
+    if not eligible:
+        eligible = [int(np.argmin(final))]
+    # one representative per optimum (the lowest loss of those within SAME_OPTIMUM of it)
+    reps: list[int] = []
+    for i in sorted(eligible, key=lambda j: final[j]):
+        ss = float(_sum_of_squares_value(res[i]))
+        if not any(abs(final[i] - final[j]) <= SAME_OPTIMUM * max(ss, 1e-30) for j in reps):
+            reps.append(i)
+    lights = tuple(lights)
+    if len(reps) == 1 or len(lights) < 2:
+        chosen = reps[0]
+        report.update(chosen=starts[chosen].label, eligible=[starts[i].label for i in eligible])
+        return chosen, report
+    inner = make_folds(lights, light_angles(data.scene, lights), min(3, len(lights)))
+    val = {}
+    for i in reps:
+        total = 0.0
+        for j, (tr, va) in enumerate(inner):
+            _, p = run_fit(model, data, cfg, tr, starts[i].params,
+                           desc=f"{desc} inner {j + 1}/{len(inner)} ({starts[i].label})", memo=memo)
+            total += loss_at(model, data, cfg, va, p)
+        val[i] = total
+    chosen = min(val, key=val.get)
+    report.update(method="inner validation", chosen=starts[chosen].label,
+                  eligible=[starts[i].label for i in eligible],
+                  validation_losses={starts[i].label: v for i, v in val.items()},
+                  inner_folds=[[list(a), list(b)] for a, b in inner])
+    return chosen, report
+
+
+def _sum_of_squares_value(res) -> float:
+    """The sum of squares behind a result's best loss (its first-recorded scale): the loss plus
+    the constant offset, estimated as |best loss| when no offset is recorded."""
+    return abs(res.best_loss) + float(res.extra.get("offset", 0.0))
+
+
+def _fit_fold(model: Model, data: FitData, cfg: FitConfig, lights, starts: list[Start], desc: str,
+              memo: dict | None = None):
+    """(chosen FitResult, its params, every start's (result, params)) for one fold."""
+    results = [run_fit(model, data, cfg, lights, s.params,
+                       desc + (f" ({s.label})" if len(starts) > 1 else ""), memo=memo) for s in starts]
+    offset = batch_offset(data, cfg.loss, lights)
+    for r, _ in results:
+        r.extra.setdefault("offset", offset)
+    i, report = choose_start(model, data, cfg, lights, starts, results, desc, memo)
+    res, params = results[i]
+    res.extra["starts"] = report
+    return res, params, results
 
 
 def fit_model(model: Model, data: FitData, cfg: FitConfig, *, desc: str | None = None,
-              final: bool = True, init: dict | None = None) -> ModelFit:
+              final: bool = True, init: dict | None = None, starts=None,
+              parents: dict | None = None) -> ModelFit:
     """Fit ``model`` on every fold of ``data`` and score its held-out images.
 
     Args:
         final: also fit on all of ``data.fit_lights`` (the exported parameters) when there are
             folds; False saves that fit (e.g. for ``auto`` candidates that are not chosen).
-        init: the physical start replaced by these parameters (a warm start from a poorer
-            model's fit).
+        init: the physical start replaced by these parameters.
+        starts: per fold, a list of further starting parameters (e.g. the oracle's: the
+            cross-validated fit of the light's own fold).
+        parents: a memo of fits shared by the fits on this ``data`` (the parent models' fits are
+            reused from it, and this fit is stored in it); None: ``data.memo``.
     """
     cfg.validate()
     missing = model.passes - data.inputs.passes
     if missing:
         raise ValueError(f"model {model.name} needs passes {sorted(missing)} that were not built.")
-    if cfg.optimizer == "lm" and any(t.penalty is not None for t in model.terms):
-        raise ValueError(f"optimizer: lm fits residuals only, and model {model.name} has a "
-                         "regulariser (a term penalty); use --optimizer adam or lbfgs.")
+    memo = data.memo if parents is None else parents
     label = desc or model.name
-    starts = _starts(model, data.prior, cfg, init)
+    parent, pfit = _parent_fit(model, data, cfg, memo, final=False)
     scored = data.scorer.lights
     images = np.zeros(data.scorer.r1.shape, np.float32)
     t0 = time.perf_counter()
     fold_params, fold_results, per_start, losses, chosen = [], [], [], [], {}
+    n_starts = 1
     for f, (train, held) in enumerate(data.folds):
         fold_model = model
         if _regularised(model, cfg):
-            fold_model, chosen[f"fold {f + 1}"] = _choose(model, data, cfg, train, init, label)
-        results = _fit(fold_model, data, cfg, train, starts, f"{label} fold {f + 1}/{len(data.folds)}"
-                       if len(data.folds) > 1 else label)
-        best = _best(results)
-        fold_params.append(to_constrained(model.constraints, results[best].u))
-        fold_results.append(results[best])
-        per_start.append([to_constrained(model.constraints, r.u) for r in results])
-        losses.append([r.best_loss for r in results])
-        imgs = render_named(fold_model, fold_params[-1], data.inputs, held)
+            fold_model, chosen[f"fold {f + 1}"] = _choose(model, data, cfg, train, init, label, memo)
+        st = _starts(model, data, cfg, init, parent, pfit.fold_params[f] if pfit else None,
+                     starts[f] if starts is not None else ())
+        n_starts = len(st)
+        res, params, results = _fit_fold(fold_model, data, cfg, train, st,
+                                         f"{label} fold {f + 1}/{len(data.folds)}"
+                                         if len(data.folds) > 1 else label, memo)
+        fold_params.append(params)
+        fold_results.append(res)
+        per_start.append([p for _, p in results])
+        losses.append([r.best_loss for r, _ in results])
+        imgs = render_named(fold_model, params, data.inputs, held)
         for name, img in zip(held, imgs, strict=True):
             images[scored.index(name)] = img
     split = len(data.folds) == 1
     params = fold_params[0] if split else None
-    fit_seconds = (time.perf_counter() - t0) / max(1, len(starts))
+    fit_seconds = time.perf_counter() - t0
     shown = params if params is not None else fold_params[0]
     fit = ModelFit(model=model, params=params, result=fold_results[0], heldout_images=images,
                    scores=data.scorer.score(images),
                    train_mean=_train_mean(model, params, data) if split else {},
                    fit_seconds=fit_seconds, forward_ms=forward_ms(model, shown, data.inputs),
                    n_params=count_params(shown), fold_params=fold_params, fold_results=fold_results,
-                   restarts=_restart_spread(model, per_start, losses, data) if cfg.restarts else {},
-                   regularisation=chosen)
-    return fit_final(fit, data, cfg, desc=label, init=init) if final else fit
+                   restarts=_restart_spread(model, per_start, losses, data, [x.label for x in st])
+                   if cfg.restarts else {},
+                   regularisation=chosen, n_starts=n_starts,
+                   parent=parent.name if parent is not None else None)
+    if cfg == _parent_config(cfg):  # the fit a child's parent lookup would make
+        memo[(model.key, cfg)] = fit
+    return fit_final(fit, data, cfg, desc=label, init=init, parents=memo) if final else fit
 
 
 def _regularised(model: Model, cfg: FitConfig) -> bool:
     return cfg.regularise == "cv" and any(t.penalty is not None for t in model.terms)
 
 
-def _choose(model: Model, data: FitData, cfg: FitConfig, lights, init, label: str):
+def _choose(model: Model, data: FitData, cfg: FitConfig, lights, init, label: str, memo=None):
     """(the model with penalty weights chosen on ``lights`` only, the choice's report)."""
     from .regularisation import choose_weights
 
     choice = choose_weights(model, data, cfg, lights=tuple(lights), init=init,
-                            desc=f"{label} weights")
+                            desc=f"{label} weights", memo=memo)
     return choice.apply(model), choice.report()
 
 
 def fit_final(fit: ModelFit, data: FitData, cfg: FitConfig, *, desc: str | None = None,
-              init: dict | None = None) -> ModelFit:
+              init: dict | None = None, parents: dict | None = None) -> ModelFit:
     """A fold-only fit (``fit_model(..., final=False)``) completed with the fit on all lights (its
-    exported parameters); the folds and their scores are kept."""
+    exported parameters; its starts include the parent's fit on all lights); the folds and their
+    scores are kept."""
     if fit.params is not None:
         return fit
     model = fit.model
+    memo = data.memo if parents is None else parents
     t0 = time.perf_counter()
     reg = dict(fit.regularisation)
+    parent, pfit = _parent_fit(model, data, cfg, memo, final=True)
     if _regularised(model, cfg):
-        model, reg["final"] = _choose(model, data, cfg, data.fit_lights, init, desc or model.name)
-    results = _fit(model, data, cfg, data.fit_lights, _starts(model, data.prior, cfg, init),
-                   f"{desc or model.name} (all lights)")
-    result = results[_best(results)]
-    params = to_constrained(model.constraints, result.u)
-    return replace(fit, model=model, params=params, result=result,
-                   train_mean=_train_mean(model, params, data), regularisation=reg,
-                   fit_seconds=fit.fit_seconds + (time.perf_counter() - t0) / max(1, len(results)))
+        model, reg["final"] = _choose(model, data, cfg, data.fit_lights, init, desc or model.name, memo)
+    st = _starts(fit.model, data, cfg, init, parent, pfit.params if pfit else None)
+    result, params, _ = _fit_fold(model, data, cfg, data.fit_lights, st,
+                                  f"{desc or model.name} (all lights)", memo)
+    out = replace(fit, model=model, params=params, result=result,
+                  train_mean=_train_mean(model, params, data), regularisation=reg,
+                  fit_seconds=fit.fit_seconds + (time.perf_counter() - t0))
+    if cfg == _parent_config(cfg):
+        memo[(fit.model.key, cfg)] = out
+    return out
 
 
 def _train_mean(model: Model, params, data: FitData) -> dict:
@@ -559,13 +715,14 @@ def _train_mean(model: Model, params, data: FitData) -> dict:
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
 
-def _restart_spread(model: Model, per_start: list[list], best_losses: list[list], data: FitData) -> dict:
-    """Spread over the random restarts (start 1 …) of the held-out plain ΔE00 (each restart's
-    fold fits together) and of every parameter (first fold)."""
+def _restart_spread(model: Model, per_start: list[list], best_losses: list[list], data: FitData,
+                    labels: list[str]) -> dict:
+    """Spread over the random restarts (the starts labelled ``random k``) of the held-out plain
+    ΔE00 (each restart's fold fits together) and of every parameter (first fold)."""
     scored = data.scorer.lights
-    n_starts = len(per_start[0])
+    randoms = [i for i, lab in enumerate(labels) if lab.startswith("random")]
     errs, flat, finals = [], [], []
-    for s in range(1, n_starts):
+    for s in randoms:
         images = np.zeros(data.scorer.r1.shape, np.float32)
         for (_, held), fold in zip(data.folds, per_start, strict=True):
             for name, img in zip(held, render_named(model, fold[s], data.inputs, held), strict=True):
@@ -579,7 +736,7 @@ def _restart_spread(model: Model, per_start: list[list], best_losses: list[list]
         vals = np.asarray([f[name] for f in flat], float)
         spread[name] = {"mean": vals.mean(0).tolist(), "std": vals.std(0).tolist(),
                         "min": vals.min(0).tolist(), "max": vals.max(0).tolist()}
-    return {"count": n_starts - 1, "heldout_delta_e00": errs.tolist(),
+    return {"count": len(randoms), "heldout_delta_e00": errs.tolist(),
             "heldout_delta_e00_std": float(errs.std()), "heldout_delta_e00_min": float(errs.min()),
             "heldout_delta_e00_max": float(errs.max()),
             "final_losses": finals,  # per restart: its best training loss, summed over the folds

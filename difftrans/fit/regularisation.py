@@ -20,17 +20,18 @@ Interface (to plug into cross-validation by light, :mod:`difftrans.fit.folds`):
   ``lights``;
 * ``grid``: a sequence of {weight option: value} dicts (default :func:`default_grid`: the model's
   own weights scaled by 0, 0.3, 1, 3, 10);
-* ``criterion``: ``delta_e00`` (plain mean ΔE00 of the validation lights against their training
-  renders, the project's headline plain metric) or ``loss`` (the fit's own loss there).
+* ``criterion``: ``loss`` (the default: the fit's own loss on the validation lights, without
+  the penalty — for ``lab`` the debiased CIELAB error the score measures) or ``delta_e00`` (plain
+  mean ΔE00 of the validation lights against their training renders, not debiased).
 
-Validation targets are the training renders (``data.targets``, ``spp`` samples): noisy, but the
-noise is the same for every grid point. Every fit starts from the same point (the physical prior,
-or ``init``, e.g. :func:`~difftrans.render.viewlut.lut_from_model` of a fitted wrap model).
+Validation targets are the training renders (``data.targets``, ``spp`` samples, or their two
+halves: the ``lab`` loss is then debiased). Every fit starts from the same point (the physical
+prior, or ``init``, e.g. :func:`~difftrans.render.viewlut.lut_from_model` of a fitted wrap model)
+and is an ordinary :func:`~difftrans.fit.solve.run_fit` with the fold's optimiser and stopping
+rule, the model rebuilt with the grid point's weights.
 
-Efficiency: a term's penalty is linear in its weight options (P = Σ_k w_k · P_k, checked at the
-start), so every grid point and fold shares one objective in which the weights and the per-light
-mask (validation lights get weight 0) are data, not constants: the optimiser step compiles once
-for the whole grid.
+Efficiency: the weights change the penalty, never the image, so a linear model's image Jacobian
+(:mod:`difftrans.fit.linear`) is computed once for the whole grid (shared through ``memo``).
 
 Conventions: images [L, H, W, 3] linear radiance, ``data.weight`` [H, W] coverage; scores are
 means over the validation lights of each fold, then over folds.
@@ -40,16 +41,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .. import metrics
-from ..render.constraints import to_constrained, to_unconstrained
 from ..render.model import Model, prior_from_scene
-from .losses import image_loss
-from .optimize import run_optimizer
+from .solve import jacobian_key, loss_at, run_fit
 
 __all__ = ["WeightChoice", "choose_weights", "default_grid", "inner_folds", "weight_options",
            "GRID_FACTORS", "CRITERIA"]
@@ -174,59 +173,9 @@ def _unpenalised(model: Model, keys) -> Model:
     return model.with_terms([t.rebuild(**{k: 0.0 for k in keys if k in t.options}) for t in model.terms])
 
 
-def _unit_penalties(model: Model, keys) -> tuple:
-    """Per weight key: [(term name, penalty of the term with that weight 1 and the others 0)]."""
-    out = []
-    for k in keys:
-        fns = []
-        for t in model.terms:
-            if k in t.options:
-                unit = t.rebuild(**{j: (1.0 if j == k else 0.0) for j in keys if j in t.options})
-                if unit.penalty is not None:
-                    fns.append((t.name, unit.penalty))
-        out.append(tuple(fns))
-    return tuple(out)
-
-
-def _objective(model0: Model, loss: str, keys: tuple, units: tuple):
-    """objective(u, data) over data = (buffers, lights, targets, weight [L, H, W], exposure,
-    film [H, W], penalty weights [K]): the mean of the lights' losses (lights with zero weight
-    left out) plus Σ_k w_k P_k. One function per choice, so the optimiser's step (cached by
-    objective) compiles once for every grid point and fold."""
-    cons = model0.constraints
-
-    def objective(u, data):
-        buffers, lights, targets, weight, exposure, film, wts = data
-        p = to_constrained(cons, u)
-        pred = model0.render_lights(p, buffers, lights) * film[None, :, :, None]
-        per = jax.vmap(lambda a, b, w: image_loss(a[None], b[None], w, loss, exposure))(pred, targets, weight)
-        on = (jnp.sum(weight, axis=(1, 2)) > 0).astype(per.dtype)
-        value = jnp.sum(on * per) / jnp.maximum(jnp.sum(on), 1.0)
-        for i, fns in enumerate(units):
-            for name, fn in fns:
-                value = value + wts[i] * fn(p[name])
-        return value
-
-    return objective
-
-
-def _check_linear(model: Model, keys, units, grid, p0):
-    """The decomposition P = Σ_k w_k P_k must hold (at the start, for the richest grid point)."""
-    w = max(grid, key=lambda g: sum(g.values()))
-    if not any(v > 0 for v in w.values()):
-        return
-    probe = model.with_terms([t.rebuild(**{k: v for k, v in w.items() if k in t.options})
-                              for t in model.terms])
-    direct = float(probe.penalty(p0))
-    summed = sum(w[k] * float(fn(p0[name])) for k, fns in zip(keys, units, strict=True) for name, fn in fns)
-    if not np.isclose(direct, summed, rtol=1e-4, atol=1e-12):
-        raise ValueError(f"grid: the penalty of model {model.name} is not linear in {list(keys)} "
-                         f"({direct:.6g} vs {summed:.6g}); choose_weights needs P = sum_k w_k P_k.")
-
-
 def choose_weights(model: Model, data, cfg, *, lights=None, folds="loo", grid=None,
-                   criterion: str = "delta_e00", init: dict | None = None,
-                   desc: str = "weights") -> WeightChoice:
+                   criterion: str = "loss", init: dict | None = None,
+                   desc: str = "weights", memo: dict | None = None) -> WeightChoice:
     """Choose the penalty weights of ``model`` by cross-validation over training lights only.
 
     Args:
@@ -241,17 +190,15 @@ def choose_weights(model: Model, data, cfg, *, lights=None, folds="loo", grid=No
         grid: {weight option: value} dicts (default :func:`default_grid`).
         criterion: ``delta_e00`` or ``loss`` (the mean over folds picks the weights).
         init: the start of every fit (default: the model's physical guess).
+        memo: shared with :func:`~difftrans.fit.solve.run_fit` (image Jacobians).
 
     Raises:
-        ValueError: lights outside the training renders, no weights to choose, ``lm`` (no
-            penalty), an unknown criterion or grid key, a non-linear penalty.
+        ValueError: lights outside the training renders, no weights to choose, an unknown
+            criterion or grid key.
     """
     if criterion not in CRITERIA:
         raise ValueError(f"criterion: use one of {', '.join(CRITERIA)}, got {criterion!r}.")
-    if cfg.optimizer == "lm":
-        raise ValueError("optimizer: lm fits residuals only and the weights choose a penalty; use "
-                         "adam or lbfgs.")
-    names = tuple(data.train)
+    names = tuple(data.fit_lights)
     folds_of_data = getattr(data, "folds", None)
     if lights is None:
         if folds_of_data is not None and len(folds_of_data) > 1:
@@ -280,37 +227,29 @@ def choose_weights(model: Model, data, cfg, *, lights=None, folds="loo", grid=No
 
     prior = getattr(data, "prior", None) or prior_from_scene(data.scene)
     model0 = _unpenalised(model, keys)
-    units = _unit_penalties(model, keys)
     p0 = init if init is not None else model0.init(prior)
-    _check_linear(model, keys, units, grid, p0)
-    objective = _objective(model0, cfg.loss, keys, units)
-    render = jax.jit(model0.render_lights)
-
-    idx = [names.index(n) for n in lights]
-    stack = data.inputs.subset(lights)
-    targets = np.asarray(data.targets)[idx]
+    memo = {} if memo is None else memo
     weight = np.asarray(data.weight, np.float32)
-    film = np.asarray(getattr(data, "film", None) if getattr(data, "film", None) is not None
-                      else np.ones_like(weight), np.float32)
-    exposure = jnp.asarray(data.exposure, jnp.float32)
-    u0 = to_unconstrained(model0.constraints, p0)
+    film = np.asarray(data.film, np.float32)
+    targets = np.asarray(data.targets)
     t0 = time.perf_counter()
     rows, params = [], []
     for gi, g in enumerate(grid):
-        wts = jnp.asarray([g[k] for k in keys], jnp.float32)
+        mg = _weighted(model, g)
+        # the penalty weights leave the image alone: every grid point shares one image Jacobian
+        if jacobian_key(model0) in memo:
+            memo.setdefault(jacobian_key(mg), memo[jacobian_key(model0)])
         fold_rows, fold_params = [], []
         for fi, (train, val) in enumerate(pairs):
-            on = np.asarray([n in train for n in lights], np.float32)
-            jdata = (data.inputs.buffers, stack, jnp.asarray(targets),
-                     jnp.asarray(on[:, None, None] * weight[None]), exposure, jnp.asarray(film), wts)
-            res = run_optimizer(cfg.optimizer, objective, None, u0, jdata, steps=cfg.steps, lr=cfg.lr,
-                                tol=cfg.tol, desc=f"{desc} {gi + 1}/{len(grid)} fold {fi + 1}/{len(pairs)}")
-            p = to_constrained(model0.constraints, res.u)
-            images = np.asarray(render(p, data.inputs.buffers, stack)) * film[None, :, :, None]
-            vi = [lights.index(n) for n in val]
-            loss = float(np.mean([float(image_loss(jnp.asarray(images[i][None]), jnp.asarray(targets[i][None]),
-                                                   jnp.asarray(weight), cfg.loss, exposure)) for i in vi]))
-            de = float(np.mean([metrics.score(images[i], targets[i], weight)["delta_e00_mean"] for i in vi]))
+            res, p = run_fit(mg, data, cfg, train, p0, desc=f"{desc} {gi + 1}/{len(grid)} fold {fi + 1}/{len(pairs)}",
+                             memo=memo)
+            if jacobian_key(mg) in memo:
+                memo.setdefault(jacobian_key(model0), memo[jacobian_key(mg)])
+            images = np.asarray(_renderer(model0)(p, data.inputs.buffers, data.inputs.subset(val)))
+            images = images * film[None, :, :, None]
+            loss = loss_at(model0, data, cfg, val, p)
+            de = float(np.mean([metrics.score(img, targets[names.index(n)], weight)["delta_e00_mean"]
+                                for img, n in zip(images, val, strict=True)]))
             fold_rows.append({"validation": list(val), "loss": loss, "delta_e00": de,
                               "steps": int(res.steps), "status": res.status})
             fold_params.append(p)
@@ -321,6 +260,16 @@ def choose_weights(model: Model, data, cfg, *, lights=None, folds="loo", grid=No
         r["chosen"] = i == best
     return WeightChoice(weights=dict(grid[best]), criterion=criterion, rows=rows, folds=pairs,
                         lights=lights, seconds=time.perf_counter() - t0, params=params)
+
+
+@lru_cache(maxsize=32)
+def _renderer(model: Model):
+    return jax.jit(model.render_lights)
+
+
+def _weighted(model: Model, weights: dict) -> Model:
+    return model.with_terms([t.rebuild(**{k: v for k, v in weights.items() if k in t.options})
+                             for t in model.terms])
 
 
 def _means(fold_rows: list[dict]) -> dict:

@@ -138,6 +138,14 @@ class Scorer:
                       self.coverage, self.film, self.weight, self.groups, self.angles, self.tile,
                       self.ppd, self.level, self.b, self.seed, self.settings)
 
+    def restrict(self, names) -> Scorer:
+        """The scorer of the lights ``names`` only (their references, classes and angles)."""
+        idx = [self.lights.index(n) for n in names]
+        return Scorer(tuple(names), self.r1[idx], self.r2[idx], np.asarray(self.spp)[idx],
+                      tuple(self.stopped[i] for i in idx), self.coverage, self.film, self.weight,
+                      tuple(self.groups[i] for i in idx), np.asarray(self.angles)[idx], self.tile,
+                      self.ppd, self.level, self.b, self.seed, self.settings)
+
     # ---- shared by every model -----------------------------------------------------------
     def exposure(self, i: int) -> float:
         if ("exposure", i) not in self._ref:

@@ -99,9 +99,6 @@ def select(data: FitData, cfg: FitConfig, *, quick: bool = False, fits: dict | N
             raise ValueError(f"labels: unknown candidate(s) {sorted(unknown)}; "
                              f"known: {[c.label for c in pool]}.")
         pool = [c for c in pool if c.label in labels]
-    if cfg.optimizer == "lm":  # least squares has no room for a term's penalty
-        pool = [c for c in pool if not any(t.penalty is not None
-                                           for t in build(c, data.scene, data.prior).terms)]
     if not pool:
         raise ValueError("labels: no candidate left to select from.")
     for cand in pool:

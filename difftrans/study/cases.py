@@ -166,18 +166,16 @@ def fit_case_model(model, fd, sd, cfg, desc: str):
 
 def sub_scorer(scorer, names):
     """The scorer restricted to the lights ``names`` (their references, classes and angles)."""
-    idx = [scorer.lights.index(n) for n in names]
-    return replace(scorer, lights=tuple(names), r1=scorer.r1[idx], r2=scorer.r2[idx],
-                   spp=np.asarray(scorer.spp)[idx], stopped=tuple(scorer.stopped[i] for i in idx),
-                   groups=tuple(scorer.groups[i] for i in idx), angles=np.asarray(scorer.angles)[idx],
-                   _ref={})
+    return scorer.restrict(names)
 
 
-def oracle_fit(model, fd, sd, cfg, desc: str):
-    """The oracle: ``model`` fitted on each scored light by itself (its own training render) and
+def oracle_fit(model, fd, sd, cfg, desc: str, cv=None):
+    """The oracle: ``model`` fitted on each scored light by itself (its own training halves) and
     scored on that light — the capacity of the family, without the demand that one parameter set
-    serve every light. Each light's fit renders only that light (the same compiled step serves
-    all of them).
+    serve every light. Each light's data is :meth:`~difftrans.fit.fitting.FitData.subset`; its
+    starts are the model's own, its parent's oracle fit (nesting), and, given the cross-validated
+    fit ``cv`` (a :class:`~difftrans.fit.fitting.ModelFit` on ``fd``'s folds), the parameters of
+    the fold that held the light out, so the oracle never starts worse than cross-validation did.
 
     Returns:
         (Scores on the score view, seconds).
@@ -186,9 +184,12 @@ def oracle_fit(model, fd, sd, cfg, desc: str):
 
     t0 = time.perf_counter()
     imgs = np.zeros(sd.scorer.r1.shape, np.float32)
-    for i, n in enumerate(fd.fit_lights):
-        one = replace(fd, fit_lights=(n,), targets=fd.targets[i:i + 1], folds=(((n,), (n,)),),
-                      scorer=sub_scorer(fd.scorer, (n,)))
-        f = fit_model(model, one, cfg, desc=f"{desc} oracle {n}", final=False)
+    for n in fd.fit_lights:
+        one = fd.subset((n,))
+        extra = ()
+        if cv is not None:
+            fold = next(f for f, (_, held) in enumerate(fd.folds) if n in held)
+            extra = (cv.fold_params[fold],)
+        f = fit_model(model, one, cfg, desc=f"{desc} oracle {n}", final=False, starts=[extra])
         imgs[sd.scorer.lights.index(n)] = render_named(model, f.fold_params[0], sd.inputs, (n,))[0]
     return sd.scorer.score(imgs), time.perf_counter() - t0

@@ -49,6 +49,22 @@ def _mean_error(fit) -> float:
     return float(fit.scores.sums["d_lab"].mean())
 
 
+def _train_loss(fit) -> float:
+    """The mean over folds of the chosen fits' training losses (what the fitter minimised)."""
+    return float(np.mean([r.best_loss for r in fit.fold_results]))
+
+
+def loss_ranking(fits: dict) -> dict:
+    """How well the training loss ranks a case's fits against their held-out error: Spearman's ρ
+    over the fits (1: the same order) and the number of fits; NaN with fewer than 3."""
+    from scipy.stats import spearmanr
+
+    tl = [_train_loss(f) for f in fits.values()]
+    he = [_mean_error(f) for f in fits.values()]
+    rho = float(spearmanr(tl, he).statistic) if len(tl) >= 3 else float("nan")
+    return {"loss_rank_spearman": rho, "loss_rank_fits": len(tl)}
+
+
 def _stacked(model, fold_params, fd, sd, name: str):
     """The trick ``model`` as a stacked basis of the input ceiling: fold ``i``'s parameters
     (fitted on that fold's training lights) rendered for every light of the fit or score view."""
@@ -212,7 +228,7 @@ def claim(p: dict) -> list[dict]:
             label = min(ok, key=lambda c: _mean_error(fits[c.label])).label
             ocfg = cfg.baseline() if label in is_base else cfg
             o_scores, secs = oracle_fit(build(cands[[c.label for c in cands].index(label)], sc, sd.prior),
-                                        fd, sd, ocfg, label)
+                                        fd, sd, ocfg, label, cv=fits[label])
             oracle_seconds += secs
             cv = score_row(scorer, fits[label].scores, lam.scores)
             rows.append({**base, "experiment": "oracle", "model": label, "family": fam.name,
@@ -265,7 +281,7 @@ def claim(p: dict) -> list[dict]:
                  "score_spp": " ".join(str(int(s)) for s in scorer.spp),
                  "stopped": " ".join(scorer.stopped), "lights": " ".join(scorer.lights),
                  "directions": " ".join(scorer.groups), "train_spp": p["spp"],
-                 "n_candidates": len(cands), "auto_choice": chosen,
+                 "n_candidates": len(cands), "auto_choice": chosen, **loss_ranking(fits),
                  "failed_models": "; ".join(f"{k}: {v}" for k, v in failed.items()),
                  "case_seconds": time.perf_counter() - t_task})
     return rows

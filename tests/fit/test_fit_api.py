@@ -62,7 +62,7 @@ def test_report_files_and_keys(wrap_outcome, tmp_path):
 
 
 def test_lambert_fitted_another_way_scores_about_zero(small_sphere):
-    """Lambert fitted as the model (L-BFGS) against the baseline (Adam, its own settings): the two
+    """Lambert fitted as the model (L-BFGS) against the baseline (the default optimiser): the two
     optima agree, so the look score is ~0; a baseline fitted badly or scored against another
     reference would move it."""
     cfg = FitConfig(**SPLIT, spp=32, score_spp=512, steps=60, optimizer="lbfgs", passes=OPTS)
@@ -70,14 +70,14 @@ def test_lambert_fitted_another_way_scores_about_zero(small_sphere):
     from difftrans.fit.report import report_document
 
     assert out.fit is not out.lambert and out.fit.result.optimizer == "lbfgs"
-    assert out.lambert.result.optimizer == "adam"
+    assert out.lambert.result.optimizer == "lm"  # the default (auto) for Lambert's 3 coordinates
     assert abs(report_document(out)["look_score"]) < 0.03
 
 
 def test_lambert_baseline_does_not_depend_on_the_models_lr(small_sphere):
     base = fit_scene(small_sphere, "wrap", FitConfig(**SPLIT, spp=32, score_spp=512, steps=40, passes=OPTS))
     wild = fit_scene(small_sphere, "wrap", FitConfig(**SPLIT, spp=32, score_spp=512, steps=40, lr=1000.0,
-                                                    passes=OPTS))
+                                                    optimizer="adam", passes=OPTS))
     np.testing.assert_allclose(wild.lambert.heldout_mean["delta_e00_mean"],
                                base.lambert.heldout_mean["delta_e00_mean"], rtol=1e-6)
     # the wild run diverges, is reported as such, and returns its best (not its last) iterate

@@ -110,7 +110,7 @@ def test_jitted_step_compiles_once(tiny_scene):
     sc = _scene(tiny_scene)
     prior = prior_from_scene(sc)
     model = make_model("wrap", prior)
-    cfg = FitConfig(steps=25, tol=0.0, passes=OPTS)
+    cfg = FitConfig(steps=25, tol=0.0, optimizer="adam", passes=OPTS)
     p_true = _truth_params(model, prior, albedo=[0.55, 0.4, 0.3], wrap=[0.5, 0.3, 0.15])
     fit = fit_model(model, synthetic_data(sc, model, p_true, cfg), cfg)
     assert fit.result.steps == 25

@@ -1,0 +1,99 @@
+"""The default fit of a family on the study's case set-up, at a step budget and at three times it:
+held-out look and wall time per fold (issue 24's acceptance check).
+
+    python benchmarks/fit_convergence.py [--model lut] [--steps 200] [--repeats 3] [--json out.json]
+
+Scene: ``benchmarks/scenes/skin_sphere_sun.toml`` (skin1 sphere, 8 directional lights plus the
+study's light above), claim view 64², fit view 32², 4 folds, training truth 32 spp, adaptive
+two-half references (64–1024 spp, ±0.02 per light) refined for the model's fit — the study's
+claim settings (:func:`difftrans.study.claim.claim`) at a 64² claim view. The fit's settings are
+the library's defaults (:class:`difftrans.fit.FitConfig`) with ``steps`` as given, so the same
+script measures the code before and after a change of the defaults (run it from a checkout of
+each, e.g. ``git worktree add /tmp/before <commit>`` and ``PYTHONPATH=/tmp/before``).
+
+Wall times are whole calls of :func:`difftrans.study.cases.fit_case_model` (every fold, the
+held-out renders at the claim view and their scoring, and — from issue 24 on — the fits of the
+model's parents that its nested start needs, never reused between calls), divided by the folds;
+the first call includes compilation, the others are the median of ``repeats`` warm calls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from dataclasses import replace
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", action="append", default=None,
+                    help="a registry model (repeat the flag; default lut; 'all': every object model)")
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--fit-res", type=int, default=32)
+    ap.add_argument("--material", default="skin1")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+
+    import difftrans
+    from difftrans.fit import FitConfig
+    from difftrans.fit.fitting import refine_references, rescore
+    from difftrans.passes import PassOptions
+    from difftrans.render.registry import make_model
+    from difftrans.study.cases import case_data, case_scene, fit_case_model
+
+    from difftrans.render.registry import MODELS
+
+    names = a.model or ["lut"]
+    if names == ["all"]:
+        names = [m.name for m in MODELS.values() if m.scene_kind == "object"]
+    sc = case_scene(str(HERE / "scenes" / "skin_sphere_sun.toml"), a.material, a.res)
+    passes = frozenset().union(*(make_model(n).passes for n in names + ["lambert"]))
+    cfg = FitConfig(spp=32, score_spp=2, adaptive=False, folds=4, steps=a.steps,
+                    passes=PassOptions(shadow_resolution=512, uv_resolution=64), pass_spp=16)
+    score_cfg = replace(cfg, spp=1, score_spp=1024, adaptive=True, min_score_spp=64, target=0.02,
+                        pass_spp=None)
+    fd, sd = case_data(sc, passes, cfg, score_cfg, a.fit_res)
+    lam = fit_case_model(make_model("lambert", sd.prior), fd, sd, cfg.baseline(), "lambert")
+    out = {"difftrans": str(Path(difftrans.__file__).parent), "optimizer": cfg.optimizer,
+           "loss": cfg.loss, "folds": len(fd.folds), "models": {}}
+    fits = {}
+    for name in names:
+        rec = out["models"][name] = {}
+        for steps in (a.steps, 3 * a.steps):
+            c = replace(cfg, steps=steps)
+            times = []
+            for _ in range(a.repeats if steps == a.steps else 1):
+                # every timed fit starts with an empty memo: its time includes its parents' fits
+                # (the nested starts) and a linear model's image Jacobian (no-op before issue 24)
+                getattr(fd, "memo", {}).clear()
+                t0 = time.perf_counter()
+                f = fit_case_model(make_model(name, sd.prior), fd, sd, c, name)
+                times.append((time.perf_counter() - t0) / len(fd.folds))
+            fits[name, steps] = f
+            rec[steps] = {"cold_s_per_fold": times[0],
+                          "warm_s_per_fold": statistics.median(times[1:]) if len(times) > 1 else None,
+                          "fold_steps": [int(r.steps) for r in f.fold_results],
+                          "fold_status": [r.status for r in f.fold_results]}
+            print(name, steps, rec[steps], flush=True)
+    best = min((f for (n, s), f in fits.items() if s == a.steps),
+               key=lambda f: f.scores.sums["d_lab"].mean())
+    sd = refine_references(sd, [best], lam, score_cfg)
+    lam = rescore(lam, sd.scorer)
+    for (name, steps), f in fits.items():
+        look = sd.scorer.look(rescore(f, sd.scorer).scores, lam.scores).overall
+        out["models"][name][steps].update(look=look.estimate, look_lo=look.low, look_hi=look.high)
+    out["reference_spp"] = [int(s) for s in sd.scorer.spp]
+    print(json.dumps(out, indent=1))
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

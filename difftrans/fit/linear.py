@@ -1,0 +1,201 @@
+"""Fitting a model that is linear in its coordinates: the image is A·z + b exactly, so the fit
+needs one image Jacobian and no render after it.
+
+A model whose every term is :attr:`~difftrans.render.term.Term.linear` (the view-dependent table,
+a baked ramp, a fitted pre-integrated grid, Lambert's albedo) renders ``m(z) = A z + b`` in its
+box coordinates ``z`` (:mod:`difftrans.render.constraints`): A = ∂m/∂z, one forward-mode
+column per coordinate (:func:`image_jacobian`), is computed once for the fit's data and shared by
+every fold, start and inner fit (the lights a fold trains on only change the weights). A is
+sparse — a table texel reaches only the pixels whose (n·l, v·l) fall next to it — and is kept
+as a SciPy CSR matrix.
+
+The loss stays nonlinear (the encoding f of :mod:`difftrans.fit.losses`, e.g. CIELAB after the
+exposure and the smooth clip), so the fit is Gauss–Newton on r(z) = (f(A z + b) − t)·√w in the
+same projected Levenberg–Marquardt loop as every ``lm`` fit (:func:`~difftrans.fit.optimize.
+lm_loop`): per iteration the per-pixel 3 × 3 Jacobians F of f (JAX), J = blockdiag(F)·A and
+JᵀJ (sparse products), plus the terms' regulariser residuals and their Jacobian (small: one
+column per coordinate of a function of the parameters alone). With ``A`` fixed, an iteration costs
+a few milliseconds where a dense one re-renders n forward-mode columns; this is variable
+projection's degenerate case, with no nonlinear parameter left outside the solve.
+
+Residuals, normaliser and offset are those of :func:`difftrans.fit.fitting.objectives`, so a
+loss value here is the same number any other optimiser reports for the same parameters. Losses
+that compare neighbouring pixels (``flip``) are not per pixel and are not fitted here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+
+from ..render.constraints import from_box, to_box
+from ..render.model import Model
+from .losses import encode, loss_norm, ramp_residuals
+
+__all__ = ["LinearImage", "image_jacobian", "linear_problem", "PER_PIXEL_LOSSES", "CHUNK_ENTRIES"]
+
+#: losses whose residuals are a function of one pixel at a time (``flip`` adds pixel differences)
+PER_PIXEL_LOSSES = ("lab", "log", "srgb", "l2")
+#: the dense Jacobian block computed at once has at most this many entries (128 MiB of float32)
+CHUNK_ENTRIES = 32 * 2**20
+
+
+@dataclass(frozen=True)
+class LinearImage:
+    """``m(z) = A z + b``: the film-aligned images of every fit light, flattened [L·H·W·3].
+
+    Attributes:
+        A: [M, n] SciPy CSR, ∂m/∂z (float64).
+        b: [M] the image at z = 0 (float64).
+        shape: (L, H, W, 3).
+        unravel: flat coordinates -> the box-coordinate pytree.
+    """
+
+    A: sp.csr_matrix
+    b: np.ndarray
+    shape: tuple
+    unravel: object
+
+    def image(self, z: np.ndarray) -> np.ndarray:
+        return self.A @ z + self.b
+
+
+@lru_cache(maxsize=32)
+def _jvp_block(model: Model, unravel):
+    """jit((z, basis [c, n], buffers, lights, film) -> [c, M]): c forward-mode columns of the
+    film-aligned images (one compile per model and block shape)."""
+    cons = model.constraints
+
+    def images(zf, buffers, lights, film):
+        p = from_box(cons, unravel(zf))
+        return (model.render_lights(p, buffers, lights) * film[None, :, :, None]).reshape(-1)
+
+    def block(zf, basis, buffers, lights, film):
+        fn = lambda v: jax.jvp(lambda x: images(x, buffers, lights, film), (zf,), (v,))[1]  # noqa: E731
+        return images(zf, buffers, lights, film), jax.vmap(fn)(basis)
+
+    return jax.jit(block)
+
+
+def image_jacobian(model: Model, data) -> LinearImage:
+    """A and b of a :attr:`~difftrans.render.model.Model.linear` model over ``data``'s fit lights
+    (a :class:`~difftrans.fit.fitting.FitData`), by forward mode in blocks of at most
+    :data:`CHUNK_ENTRIES` entries.
+
+    Raises:
+        ValueError: the model is not linear.
+    """
+    if not model.linear:
+        raise ValueError(f"model {model.name}: not every term is linear in its coordinates.")
+    p0 = model.init(data.prior)
+    flat, unravel = jax.flatten_util.ravel_pytree(to_box(model.constraints, p0))
+    n = int(flat.size)
+    lights = data.inputs.subset(data.fit_lights)
+    film = jnp.asarray(data.film)
+    shape = tuple(np.asarray(data.targets).shape)
+    m_size = int(np.prod(shape))
+    c = int(max(1, min(n, CHUNK_ENTRIES // max(m_size, 1))))
+    fn = _jvp_block(model, unravel)
+    cols, y = [], None
+    eye = np.eye(n, dtype=np.float32)
+    for start in range(0, n, c):
+        basis = np.zeros((c, n), np.float32)
+        k = min(c, n - start)
+        basis[:k] = eye[start:start + k]
+        y, block = fn(flat, jnp.asarray(basis), data.inputs.buffers, lights, film)
+        cols.append(sp.csr_matrix(np.asarray(block[:k], np.float64).T))
+    a = sp.hstack(cols, format="csr")
+    a.eliminate_zeros()
+    b = np.asarray(y, np.float64) - a @ np.asarray(flat, np.float64)
+    return LinearImage(a, b, shape, unravel)
+
+
+@lru_cache(maxsize=32)
+def _pixel_kernels(loss: str):
+    """jit((m [P, 3], k [P], t [P, 3], sw [P]) -> (r [P, 3], F [P, 3, 3])) and its value-only
+    form: the per-pixel residual (f(m) − t)·sw of the loss and its Jacobian in m."""
+    def one(m, k, t, sw):
+        return (encode(m, loss, k) - t) * sw
+
+    def both(m, k, t, sw):
+        return jax.vmap(one)(m, k, t, sw), jax.vmap(jax.jacfwd(one))(m, k, t, sw)
+
+    return jax.jit(both), jax.jit(jax.vmap(one))
+
+
+@lru_cache(maxsize=32)
+def _penalty_kernels(model: Model, smoothness: float, unravel):
+    """jit(z -> (r_p, ∂r_p/∂z)): the regulariser residuals of :func:`~.fitting.objectives` in box
+    coordinates and their (dense, small) Jacobian."""
+    cons = model.constraints
+
+    def pen(zf):
+        p = from_box(cons, unravel(zf))
+        parts = [model.penalty_residuals(p)]
+        if smoothness > 0:
+            parts.append(np.sqrt(smoothness) * ramp_residuals(p, cons))
+        return jnp.concatenate(parts)
+
+    return jax.jit(lambda z: (pen(z), jax.jacfwd(pen)(z))), jax.jit(pen)
+
+
+def linear_problem(model: Model, image: LinearImage, batch: tuple, loss: str, smoothness: float = 0.0):
+    """(linearise(z) -> (H, g, S), value(z) -> S) of the fit's residuals (see the module) for
+    :func:`~difftrans.fit.optimize.lm_loop`, over ``batch`` (:func:`~.fitting.batch`'s tuple:
+    encoded targets, weights [L, H, W], exposure, offset).
+
+    Raises:
+        ValueError: a loss that is not per pixel.
+    """
+    if loss not in PER_PIXEL_LOSSES:
+        raise ValueError(f"loss: the linear fit needs a per-pixel loss ({', '.join(PER_PIXEL_LOSSES)}), "
+                         f"got {loss!r}.")
+    _, _, target, weight, exposure, _, _ = batch
+    shape = image.shape
+    n_lights = shape[0]
+    w = np.asarray(weight, np.float64)
+    norm = float(loss_norm(jnp.asarray(w), shape, loss))
+    sw = np.sqrt(np.maximum(w, 0.0) / norm).reshape(-1).astype(np.float32)
+    k = np.broadcast_to(np.asarray(exposure, np.float32).reshape((-1,) + (1,) * 2)
+                        if np.ndim(exposure) else np.float32(exposure), shape[:3]).reshape(-1)
+    k = jnp.asarray(np.ascontiguousarray(k))
+    t = jnp.asarray(target).reshape(-1, 3)
+    live = np.flatnonzero(sw > 0)
+    rows = (3 * live[:, None] + np.arange(3)[None]).reshape(-1)
+    a_live = image.A[rows]
+    b_live = image.b[rows]
+    both, value_only = _pixel_kernels(loss)
+    pen, pen_value = _penalty_kernels(model, float(smoothness), image.unravel)
+    jsw = jnp.asarray(sw)
+    if n_lights * shape[1] * shape[2] != sw.size:
+        raise ValueError("batch: the weights do not match the images.")
+
+    def pixels(z):
+        m = np.zeros(sw.size * 3, np.float32)
+        m[rows] = a_live @ z + b_live
+        return jnp.asarray(m.reshape(-1, 3))
+
+    def linearise(z):
+        r, f = both(pixels(z), k, t, jsw)
+        r = np.asarray(r, np.float64).reshape(-1)[rows]
+        f = np.asarray(f, np.float64)[live]
+        fb = sp.bsr_matrix((f, np.arange(live.size), np.arange(live.size + 1)),
+                           shape=(3 * live.size, 3 * live.size))
+        jac = (fb @ a_live).tocsr()
+        rp, jp = (np.asarray(x, np.float64) for x in pen(jnp.asarray(z, jnp.float32)))
+        h = (jac.T @ jac).toarray() + jp.T @ jp
+        g = jac.T @ r + jp.T @ rp
+        return h, np.asarray(g).reshape(-1), float(r @ r + rp @ rp)
+
+    def value(z):
+        r = np.asarray(value_only(pixels(z), k, t, jsw), np.float64).reshape(-1)[rows]
+        rp = np.asarray(pen_value(jnp.asarray(z, jnp.float32)), np.float64)
+        return float(r @ r + rp @ rp)
+
+    return linearise, value
