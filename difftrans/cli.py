@@ -389,7 +389,7 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
         optimizer: Annotated[str, typer.Option(help="auto|lm|lbfgsb|adam|lbfgs; auto: projected Levenberg-Marquardt in box coordinates for linear or small models, L-BFGS-B for large ones")] = defaults.OPTIMIZER,
         restarts: Annotated[int, typer.Option(help="random restarts (fit stability)")] = 0,
         seed: Annotated[int, typer.Option(help="seed of the random restarts")] = 0,
-        loss: Annotated[str, typer.Option(help="lab|log|srgb|l2|flip; lab: the score's own debiased CIELAB error (per-light exposure, smooth clip) on the two training halves")] = defaults.LOSS,
+        loss: Annotated[str, typer.Option(help="log|lab|srgb|l2|flip; log (default): squared error of log(1 + exposure x radiance); lab: the score's own debiased CIELAB error (per-light exposure, smooth clip) on the two training halves")] = defaults.LOSS,
         lr: Annotated[float, typer.Option(help="Adam learning rate")] = defaults.LR,
         supersample: Annotated[int, typer.Option(help="k×k sub-samples per pixel")] = defaults.SUPERSAMPLE,
         shadow_res: Annotated[int, typer.Option(help="light-space map texels per side")] = defaults.SHADOW_RESOLUTION,
@@ -405,8 +405,8 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
         overwrite: OverwriteOpt = False):
     """Fit a trick to Mitsuba ground truth; write params.json, report.json and report.md.
 
-    The loss (default lab) is the score's own quantity: the debiased CIELAB error after the
-    score's exposure and clip, measured on two independent training renders. Each fit stops when
+    The loss (default log) is the squared error of log(1 + exposure x radiance); --loss lab fits
+    the score's own debiased CIELAB error on two independent training renders. Each fit stops when
     its loss stops falling and no first-order descent is left (--steps only caps it). Each family
     also starts from its fitted parent nested into it (at the parameters where it renders the
     parent's image) and never returns a fit whose training loss is above its best start;

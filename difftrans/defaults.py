@@ -26,12 +26,14 @@ BACKDROP_SEED = 7
 
 #: the optimiser's iteration cap (fits stop on their convergence test; see difftrans.fit.optimize),
 #: Adam's learning rate, the optimiser (``auto``: Levenberg–Marquardt for small models, L-BFGS-B
-#: for tables), the loss (``lab``: the score's debiased CIELAB error), the relative decrease that
-#: counts as converged
+#: for tables), the loss (``log``: measured to generalise better than the score's own ``lab`` on
+#: the skin sphere ring — the view-dependent table's cross-validated look 0.82 against 0.74, each
+#: with its penalty weights chosen by nested cross-validation, BENCHMARKS.md), the relative
+#: decrease that counts as converged
 STEPS = 300
 LR = 0.05
 OPTIMIZER = "auto"
-LOSS = "lab"
+LOSS = "log"
 TOL = 1e-5
 
 #: k×k camera rays per pixel of the G-buffer (models box-filter them like the film)

@@ -15,8 +15,8 @@ Flow (every stage cached):
    (held-out lights get weight 0 in the loss, so every fold has the same shapes and reuses one
    compiled step) and renders its held-out ones; a final fit on all lights gives the parameters a
    user exports. ``folds = 0``: the scene's own split (train / held-out lights), one fit.
-   The loss is the score's own quantity by default (``lab``: the debiased CIELAB error of the two
-   training halves, :mod:`difftrans.fit.losses`); the optimiser stops on a convergence test, the
+   The loss is ``log`` by default; ``lab`` is the score's own quantity (the debiased CIELAB error
+   of the two training halves, :mod:`difftrans.fit.losses`); the optimiser stops on a convergence test, the
    step budget only caps it (:mod:`difftrans.fit.optimize`).
    **Starts**: the model's physical guess, its **parent's fit nested** into it (the registry's
    simpler model it contains, fitted on the same fold: :mod:`difftrans.render.nesting`),

@@ -2,7 +2,7 @@
 
 ``kind``:
 
-* ``lab`` (default): **what the score measures** — the squared CIELAB distance (ΔE*ab²) after the
+* ``lab``: **what the score measures** — the squared CIELAB distance (ΔE*ab²) after the
   score's display transform, per light: x·k_l clipped to [0, 1] (a smooth clip,
   :func:`soft_clip`, so that an overshooting pixel keeps a gradient), linear sRGB → XYZ → L*a*b*
   (:func:`lab`, the constants of :func:`difftrans.metrics.linear_srgb_to_lab`), with k_l the
@@ -13,8 +13,10 @@
   residuals are against the mean of the encoded halves and the second term is a constant offset
   (:func:`encoded_targets`). The loss is normalised by Σ weight (not × 3): its value is the
   debiased mean ΔE*ab² of the training pixels, √ of it a debiased RMS ΔE*ab;
-* ``log``: squared error of log(1 + k·L), k = one exposure from the ground truth — close to
-  how a display and the eye compress radiance, without clipping (gradients everywhere);
+* ``log`` (default): squared error of log(1 + k·L), k = one exposure from the ground truth —
+  close to how a display and the eye compress radiance, without clipping (gradients everywhere).
+  It is the default because it measured better held out than ``lab`` (the converged table on the
+  skin sphere ring: cross-validated look 0.82 against 0.74; see :mod:`difftrans.defaults`);
 * ``srgb``: squared error of a smooth display encoding (k·L)^(1/2.2) (a gradient-safe gamma);
 * ``l2``: squared error of linear radiance scaled by k (what RMSE measures);
 * ``flip``: a FLIP-like perceptual loss: the ``srgb`` error plus an edge term (squared error of

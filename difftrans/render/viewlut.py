@@ -40,9 +40,12 @@ squared reflectance curvature). It is not divided by the table's own scale: a no
 depends on T rewards inflating the texels no light constrains (a converged least-squares fit
 found that: mean(T²) grew and the "smooth" table generalised worse than a free one).
 
-with w_a = ``smooth_nl``, ``smooth_vl``, ``smooth_t`` (defaults 0.003, 0.03, 0.003: the weights
-nested cross-validation chose in every outer fold on the skin sphere, 32², 6 training lights per
-fold, log loss, :mod:`difftrans.fit.regularisation`). It is exactly zero for a table linear
+with w_a = ``smooth_nl``, ``smooth_vl``, ``smooth_t`` (defaults 0.3, 3, 0.3: ``smooth_nl`` and
+``smooth_vl`` are the weights nested cross-validation chose in every outer fold on the skin
+sphere ring, 32² fit view, 6–7 training lights per fold, log loss, converged fits —
+``benchmarks/lut_weights.py --loss log``; ``smooth_t`` is scaled like ``smooth_nl``, not measured;
+under the ``lab`` loss, whose values are about 10⁴ times larger, the same measurement chose
+10⁴–10⁶, see BENCHMARKS.md). It is exactly zero for a table linear
 along each axis and positive otherwise, so between (and beyond) the few v·l values the training
 lights reach, the table is carried linearly instead of staying wherever it started.
 :func:`difftrans.fit.regularisation.choose_weights` picks the weights by cross-validation over
@@ -218,8 +221,8 @@ def _valid(table: np.ndarray, monotone: bool, floor: float = FLOOR) -> np.ndarra
 
 def vlut_term(table_size: tuple[int, int] = (16, 8), slices: int = 0,
               t_max: float | None = None, vl_form: str = "grid", vl_degree: int = 2,
-              monotone: bool = False, smooth_nl: float = 0.003, smooth_vl: float = 0.03,
-              smooth_t: float = 0.003, shadows: bool = True, bias: float = SHADOW_BIAS,
+              monotone: bool = False, smooth_nl: float = 0.3, smooth_vl: float = 3.0,
+              smooth_t: float = 0.3, shadows: bool = True, bias: float = SHADOW_BIAS,
               name: str = "vlut") -> Term:
     """The view-dependent lookup-table term (see the module docstring).
 
@@ -524,7 +527,7 @@ def _t_max_prior(prior) -> float:
     return float(prior.thickness_scale)
 
 
-_WEIGHT = {"lo": 0.0, "hi": 1e4}
+_WEIGHT = {"lo": 0.0, "hi": 1e8}
 
 VLUT = register(TermKind(
     name="vlut",
@@ -541,9 +544,9 @@ VLUT = register(TermKind(
                help="free table, or a Bernstein polynomial in v·l per n·l texel"),
         Option("vl_degree", 2, "int", lo=1, hi=6, help="degree of the poly form in v·l"),
         Option("monotone", False, "bool", help="non-decreasing in n·l"),
-        Option("smooth_nl", 0.003, "float", **_WEIGHT, help="smoothness weight along n·l"),
-        Option("smooth_vl", 0.03, "float", **_WEIGHT, help="smoothness weight along v·l"),
-        Option("smooth_t", 0.003, "float", **_WEIGHT, help="smoothness weight along thickness"),
+        Option("smooth_nl", 0.3, "float", **_WEIGHT, help="smoothness weight along n·l"),
+        Option("smooth_vl", 3.0, "float", **_WEIGHT, help="smoothness weight along v·l"),
+        Option("smooth_t", 0.3, "float", **_WEIGHT, help="smoothness weight along thickness"),
         shadows_option(), BIAS_OPTION,
     ),
     build=vlut_term, tables=_tables, shader=_shader, engine=_engine,

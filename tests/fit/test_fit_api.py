@@ -95,7 +95,11 @@ def test_restarts_reproducible_and_finite(small_sphere):
     assert np.isfinite(a.restarts["params"]["wrap.wrap"]["std"]).all()
     c = fit_scene(small_sphere, "wrap", FitConfig(**SPLIT, spp=32, score_spp=512, steps=25, restarts=2, seed=8,
                                                   passes=OPTS)).fit
-    assert not np.allclose(a.restarts["final_losses"], c.restarts["final_losses"])
+    # another seed draws other starts, and the converged fits reach the same optimum from them
+    starts_a = a.result.extra["starts"]["start_losses"]
+    starts_c = c.result.extra["starts"]["start_losses"]
+    assert not np.allclose(starts_a, starts_c)
+    np.testing.assert_allclose(a.restarts["final_losses"], c.restarts["final_losses"], rtol=1e-3)
 
 
 def test_image_loss_against_hand_computed_values():

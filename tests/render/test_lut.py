@@ -159,7 +159,8 @@ def test_term_penalty_uses_its_weight_options():
     q = F.params_of("lut_poly", seed=2)
     mp = F.make("lut_poly")
     table = mp.terms[0].prepare(q["vlut"], None)
-    assert float(mp.penalty(q)) == pytest.approx(float(smoothness_penalty(table, (0.003, 0.03))), rel=1e-6)
+    w = tuple(mp.terms[0].options[k] for k in ("smooth_nl", "smooth_vl"))
+    assert float(mp.penalty(q)) == pytest.approx(float(smoothness_penalty(table, w)), rel=1e-6)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -328,8 +329,10 @@ def test_regularised_table_generalises_to_held_out_directions(few_directions):
     at least 2× better on held-out directions (measured: ~12×; fails without the penalty)."""
     d = few_directions
     scores = {}
-    for label, w in (("free", {"smooth_nl": 0.0, "smooth_vl": 0.0}), ("regularised", {})):
-        m = make_model("lut", F.PRIOR, **w, **LUT)  # regularised: the default weights
+    # weights for this log-loss fit (the defaults are sized for the default lab loss)
+    for label, w in (("free", {"smooth_nl": 0.0, "smooth_vl": 0.0}),
+                     ("regularised", {"smooth_nl": 0.003, "smooth_vl": 0.03})):
+        m = make_model("lut", F.PRIOR, **w, **LUT)
         p = _fit(m, _lights(d["train"]), d["t_train"], d["exposure"], steps=150)
         scores[label] = (_loss(_render(m, p, _lights(d["train"])), d["t_train"], d["exposure"]),
                          _loss(_render(m, p, _lights(d["held"])), d["t_held"], d["exposure"]))
@@ -409,7 +412,9 @@ def test_inner_folds_and_default_grid():
     with pytest.raises(ValueError, match=">= 2 training lights"):
         inner_folds(("a",))
     grid = default_grid(make_model("lut", F.PRIOR))
-    assert grid[0] == {"smooth_nl": 0.0, "smooth_vl": 0.0} and grid[2] == {"smooth_nl": 0.003, "smooth_vl": 0.03}
+    own = make_model("lut", F.PRIOR).terms[0].options
+    assert grid[0] == {"smooth_nl": 0.0, "smooth_vl": 0.0}
+    assert grid[2] == {"smooth_nl": own["smooth_nl"], "smooth_vl": own["smooth_vl"]}
     assert "smooth_t" in default_grid(make_model("lut", F.PRIOR, slices=4))[1]
     with pytest.raises(ValueError, match="no term has a penalty"):
         default_grid(make_model("wrap", F.PRIOR))
