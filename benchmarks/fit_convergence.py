@@ -45,10 +45,8 @@ def main():
     from difftrans.fit import FitConfig
     from difftrans.fit.fitting import refine_references, rescore
     from difftrans.passes import PassOptions
-    from difftrans.render.registry import make_model
+    from difftrans.render.registry import MODELS, make_model
     from difftrans.study.cases import case_data, case_scene, fit_case_model
-
-    from difftrans.render.registry import MODELS
 
     names = a.model or ["lut"]
     if names == ["all"]:

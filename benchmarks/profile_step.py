@@ -18,8 +18,8 @@ import tempfile
 import jax
 
 from difftrans.bench import timing
-from difftrans.render.model import prior_from_scene
 from difftrans.passes import PassOptions
+from difftrans.render.model import prior_from_scene
 from difftrans.render.registry import make_model
 
 

@@ -19,7 +19,6 @@ from difftrans import metrics
 from difftrans.fit.fitting import FitConfig, fit_model, prepare_data
 from difftrans.fit.losses import encoded_targets, image_loss, lab, soft_clip
 from difftrans.fit.optimize import lbfgsb, levenberg_marquardt, lm_loop
-from difftrans.fit.solve import batch, objectives
 from difftrans.passes import PassOptions
 from difftrans.render.constraints import box_bounds, from_box, to_box
 from difftrans.render.registry import MODELS, make_model
