@@ -38,6 +38,9 @@ def main():
     ap.add_argument("--res", type=int, default=64)
     ap.add_argument("--fit-res", type=int, default=32)
     ap.add_argument("--material", default="skin1")
+    ap.add_argument("--parents", choices=("alone", "shared"), default="alone",
+                    help="alone: every timed fit refits its parents; shared: the parents' fits are "
+                         "kept between calls (as in a study case, where they are candidates too)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
 
@@ -60,6 +63,7 @@ def main():
     fd, sd = case_data(sc, passes, cfg, score_cfg, a.fit_res)
     lam = fit_case_model(make_model("lambert", sd.prior), fd, sd, cfg.baseline(), "lambert")
     out = {"difftrans": str(Path(difftrans.__file__).parent), "optimizer": cfg.optimizer,
+           "parents": a.parents,
            "loss": cfg.loss, "folds": len(fd.folds), "models": {}}
     fits = {}
     for name in names:
@@ -68,9 +72,14 @@ def main():
             c = replace(cfg, steps=steps)
             times = []
             for _ in range(a.repeats if steps == a.steps else 1):
-                # every timed fit starts with an empty memo: its time includes its parents' fits
-                # (the nested starts) and a linear model's image Jacobian (no-op before issue 24)
-                getattr(fd, "memo", {}).clear()
+                # alone: every timed fit starts with an empty memo, so its time includes its
+                # parents' fits (the nested starts); shared: only the model's own entries (its
+                # fits, its image Jacobian) are dropped (no-op before issue 24: no memo)
+                memo = getattr(fd, "memo", {})
+                mkey = make_model(name, sd.prior).key
+                for k in list(memo):
+                    if a.parents == "alone" or (isinstance(k, tuple) and mkey in k):
+                        del memo[k]
                 t0 = time.perf_counter()
                 f = fit_case_model(make_model(name, sd.prior), fd, sd, c, name)
                 times.append((time.perf_counter() - t0) / len(fd.folds))

@@ -60,7 +60,7 @@ from .solve import batch_offset, loss_at, objectives, run_fit
 
 __all__ = ["FitConfig", "FitData", "ModelFit", "prepare_data", "synthetic_data", "fit_model",
            "forward_ms", "flatten_params", "render_named", "score_mask", "jitted", "objectives",
-           "measured_prior", "refine_references", "rescore", "fit_final"]
+           "measured_prior", "refine_references", "rescore", "fit_final", "fit_folds", "ParentFit"]
 
 
 @dataclass(frozen=True)
@@ -483,31 +483,38 @@ class Start:
     params: dict
 
 
+@dataclass(frozen=True)
+class ParentFit:
+    """A parent's fitted parameters on ``data``'s folds (and on all lights once asked): what a
+    child's nested start needs, without the parent's scores (fitted by :func:`fit_folds`)."""
+
+    fold_params: list
+    params: dict | None = None
+
+
 def _parent_fit(model: Model, data: FitData, cfg: FitConfig, memo: dict, final: bool):
-    """(the parent model, its fit on ``data``'s folds, and on all lights when ``final``), fitted
-    once per memo; (None, None) for a root or without ``cfg.nest``."""
-    from ..render.nesting import NestError, parent_model
+    """(the parent model, its :class:`ParentFit` on ``data``'s folds, and on all lights when
+    ``final``), fitted once per memo; (None, None) for a root or without ``cfg.nest``."""
+    from ..render.nesting import NestError, nest_plan, parent_model
 
     if not cfg.nest:
         return None, None
     parent = parent_model(model, data.prior)
     if parent is None:
         return None, None
-    pcfg = _parent_config(cfg)
-    fit = memo.get((parent.key, pcfg))
-    if fit is None:
-        fit = fit_model(parent, data, pcfg, desc=f"{parent.name} (parent of {model.name})",
-                        final=False, parents=memo)
-    if final and fit.params is None:
-        fit = fit_final(fit, data, pcfg, desc=f"{parent.name} (parent of {model.name})", parents=memo)
-    memo[(parent.key, pcfg)] = fit
     try:
-        from ..render.nesting import nest_plan
-
         nest_plan(model, parent)
     except NestError:
         return None, None
-    return parent, fit
+    pcfg = _parent_config(cfg)
+    label = f"{parent.name} (parent of {model.name})"
+    folds = memo.get(("folds", parent.key, pcfg))
+    if folds is None:
+        folds = fit_folds(parent, data, pcfg, memo=memo, desc=label)[0]
+    params = memo.get(("final", parent.key, pcfg))
+    if final and params is None:
+        params = _final_fit(parent, data, pcfg, memo, None, label)[1]
+    return parent, ParentFit(list(folds), params)
 
 
 def _parent_config(cfg: FitConfig) -> FitConfig:
@@ -627,29 +634,18 @@ def fit_model(model: Model, data: FitData, cfg: FitConfig, *, desc: str | None =
         raise ValueError(f"model {model.name} needs passes {sorted(missing)} that were not built.")
     memo = data.memo if parents is None else parents
     label = desc or model.name
-    parent, pfit = _parent_fit(model, data, cfg, memo, final=False)
     scored = data.scorer.lights
     images = np.zeros(data.scorer.r1.shape, np.float32)
     t0 = time.perf_counter()
-    fold_params, fold_results, per_start, losses, chosen = [], [], [], [], {}
-    n_starts = 1
-    for f, (train, held) in enumerate(data.folds):
-        fold_model = model
-        if _regularised(model, cfg):
-            fold_model, chosen[f"fold {f + 1}"] = _choose(model, data, cfg, train, init, label, memo)
-        st = _starts(model, data, cfg, init, parent, pfit.fold_params[f] if pfit else None,
-                     starts[f] if starts is not None else ())
-        n_starts = len(st)
-        res, params, results = _fit_fold(fold_model, data, cfg, train, st,
-                                         f"{label} fold {f + 1}/{len(data.folds)}"
-                                         if len(data.folds) > 1 else label, memo)
-        fold_params.append(params)
-        fold_results.append(res)
-        per_start.append([p for _, p in results])
-        losses.append([r.best_loss for r, _ in results])
-        imgs = render_named(fold_model, params, data.inputs, held)
+    fold_params, fold_results, per_start, losses, chosen, st, parent = fit_folds(
+        model, data, cfg, init=init, starts=starts, memo=memo, desc=label)
+    n_starts = len(st)
+    for f, (_, held) in enumerate(data.folds):
+        fold_model = chosen.get(f"fold {f + 1}", (model,))[0]
+        imgs = render_named(fold_model, fold_params[f], data.inputs, held)
         for name, img in zip(held, imgs, strict=True):
             images[scored.index(name)] = img
+    chosen = {k: v[1] for k, v in chosen.items()}
     split = len(data.folds) == 1
     params = fold_params[0] if split else None
     fit_seconds = time.perf_counter() - t0
@@ -663,9 +659,53 @@ def fit_model(model: Model, data: FitData, cfg: FitConfig, *, desc: str | None =
                    if cfg.restarts else {},
                    regularisation=chosen, n_starts=n_starts,
                    parent=parent.name if parent is not None else None)
-    if cfg == _parent_config(cfg):  # the fit a child's parent lookup would make
-        memo[(model.key, cfg)] = fit
     return fit_final(fit, data, cfg, desc=label, init=init, parents=memo) if final else fit
+
+
+def fit_folds(model: Model, data: FitData, cfg: FitConfig, *, init: dict | None = None, starts=None,
+              memo: dict | None = None, desc: str | None = None):
+    """The fold fits of :func:`fit_model` without rendering or scoring: (fold params, fold
+    results, per fold every start's params, per fold every start's best loss, per fold the
+    chosen penalty weights {"fold k": (model, report)}, the starts of the last fold, the parent).
+    With the parents' settings (:func:`_parent_config`) the fold params are kept in ``memo``
+    for the models that nest this one."""
+    memo = data.memo if memo is None else memo
+    label = desc or model.name
+    parent, pfit = _parent_fit(model, data, cfg, memo, final=False)
+    fold_params, fold_results, per_start, losses, chosen = [], [], [], [], {}
+    st: list[Start] = []
+    for f, (train, _) in enumerate(data.folds):
+        fold_model = model
+        if _regularised(model, cfg):
+            fold_model, report = _choose(model, data, cfg, train, init, label, memo)
+            chosen[f"fold {f + 1}"] = (fold_model, report)
+        st = _starts(model, data, cfg, init, parent, pfit.fold_params[f] if pfit else None,
+                     starts[f] if starts is not None else ())
+        res, params, results = _fit_fold(fold_model, data, cfg, train, st,
+                                         f"{label} fold {f + 1}/{len(data.folds)}"
+                                         if len(data.folds) > 1 else label, memo)
+        fold_params.append(params)
+        fold_results.append(res)
+        per_start.append([p for _, p in results])
+        losses.append([r.best_loss for r, _ in results])
+    if cfg == _parent_config(cfg) and init is None and starts is None:
+        memo[("folds", model.key, cfg)] = fold_params
+    return fold_params, fold_results, per_start, losses, chosen, st, parent
+
+
+def _final_fit(model: Model, data: FitData, cfg: FitConfig, memo: dict, init, label: str):
+    """(the model with its chosen penalty weights, params, result, the weights' report or None)
+    of the fit on all of ``data.fit_lights``; kept in ``memo`` with the parents' settings."""
+    parent, pfit = _parent_fit(model, data, cfg, memo, final=True)
+    report = None
+    fitted = model
+    if _regularised(model, cfg):
+        fitted, report = _choose(model, data, cfg, data.fit_lights, init, label, memo)
+    st = _starts(model, data, cfg, init, parent, pfit.params if pfit else None)
+    result, params, _ = _fit_fold(fitted, data, cfg, data.fit_lights, st, f"{label} (all lights)", memo)
+    if cfg == _parent_config(cfg) and init is None:
+        memo[("final", model.key, cfg)] = params
+    return fitted, params, result, report
 
 
 def _regularised(model: Model, cfg: FitConfig) -> bool:
@@ -688,22 +728,15 @@ def fit_final(fit: ModelFit, data: FitData, cfg: FitConfig, *, desc: str | None 
     scores are kept."""
     if fit.params is not None:
         return fit
-    model = fit.model
     memo = data.memo if parents is None else parents
     t0 = time.perf_counter()
     reg = dict(fit.regularisation)
-    parent, pfit = _parent_fit(model, data, cfg, memo, final=True)
-    if _regularised(model, cfg):
-        model, reg["final"] = _choose(model, data, cfg, data.fit_lights, init, desc or model.name, memo)
-    st = _starts(fit.model, data, cfg, init, parent, pfit.params if pfit else None)
-    result, params, _ = _fit_fold(model, data, cfg, data.fit_lights, st,
-                                  f"{desc or model.name} (all lights)", memo)
-    out = replace(fit, model=model, params=params, result=result,
-                  train_mean=_train_mean(model, params, data), regularisation=reg,
-                  fit_seconds=fit.fit_seconds + (time.perf_counter() - t0))
-    if cfg == _parent_config(cfg):
-        memo[(fit.model.key, cfg)] = out
-    return out
+    model, params, result, report = _final_fit(fit.model, data, cfg, memo, init, desc or fit.model.name)
+    if report is not None:
+        reg["final"] = report
+    return replace(fit, model=model, params=params, result=result,
+                   train_mean=_train_mean(model, params, data), regularisation=reg,
+                   fit_seconds=fit.fit_seconds + (time.perf_counter() - t0))
 
 
 def _train_mean(model: Model, params, data: FitData) -> dict:

@@ -192,3 +192,18 @@ def test_a_family_fitted_on_a_light_is_never_worse_than_lambert_on_a_noisy_copy(
         if e > e_lam * 1.01 + 1e-6:
             worse[name] = (e, e_lam)
     assert not worse, f"worse than Lambert on an independent render of the fitted light: {worse}"
+
+
+def test_fit_help_names_every_optimizer_and_loss_and_says_how_a_fit_stops():
+    from typer.testing import CliRunner
+
+    from difftrans import cli
+    from difftrans.fit.losses import LOSSES
+    from difftrans.fit.optimize import OPTIMIZERS
+
+    out = CliRunner().invoke(cli.app, ["fit", "--help"], env={"COLUMNS": "400", "TERM": "dumb"}).output
+    text = " ".join(out.replace("│", " ").split())
+    for name in OPTIMIZERS + LOSSES:
+        assert name in text, name
+    for phrase in ("convergence test", "parent", "--no-nest", "best start"):
+        assert phrase in text, phrase
