@@ -41,6 +41,7 @@ def main():
     ap.add_argument("--parents", choices=("alone", "shared"), default="alone",
                     help="alone: every timed fit refits its parents; shared: the parents' fits are "
                          "kept between calls (as in a study case, where they are candidates too)")
+    ap.add_argument("--optimizer", default=None, help="override the default optimiser")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
 
@@ -58,6 +59,8 @@ def main():
     passes = frozenset().union(*(make_model(n).passes for n in names + ["lambert"]))
     cfg = FitConfig(spp=32, score_spp=2, adaptive=False, folds=4, steps=a.steps,
                     passes=PassOptions(shadow_resolution=512, uv_resolution=64), pass_spp=16)
+    if a.optimizer:
+        cfg = replace(cfg, optimizer=a.optimizer)
     score_cfg = replace(cfg, spp=1, score_spp=1024, adaptive=True, min_score_spp=64, target=0.02,
                         pass_spp=None)
     fd, sd = case_data(sc, passes, cfg, score_cfg, a.fit_res)

@@ -616,7 +616,7 @@ def _fit_fold(model: Model, data: FitData, cfg: FitConfig, lights, starts: list[
 
 def fit_model(model: Model, data: FitData, cfg: FitConfig, *, desc: str | None = None,
               final: bool = True, init: dict | None = None, starts=None,
-              parents: dict | None = None) -> ModelFit:
+              parents: dict | None = None, score: bool = True) -> ModelFit:
     """Fit ``model`` on every fold of ``data`` and score its held-out images.
 
     Args:
@@ -627,6 +627,7 @@ def fit_model(model: Model, data: FitData, cfg: FitConfig, *, desc: str | None =
             cross-validated fit of the light's own fold).
         parents: a memo of fits shared by the fits on this ``data`` (the parent models' fits are
             reused from it, and this fit is stored in it); None: ``data.memo``.
+        score: False leaves ``scores`` None (a caller that scores the fit on another view).
     """
     cfg.validate()
     missing = model.passes - data.inputs.passes
@@ -651,7 +652,7 @@ def fit_model(model: Model, data: FitData, cfg: FitConfig, *, desc: str | None =
     fit_seconds = time.perf_counter() - t0
     shown = params if params is not None else fold_params[0]
     fit = ModelFit(model=model, params=params, result=fold_results[0], heldout_images=images,
-                   scores=data.scorer.score(images),
+                   scores=data.scorer.score(images) if score else None,
                    train_mean=_train_mean(model, params, data) if split else {},
                    fit_seconds=fit_seconds, forward_ms=forward_ms(model, shown, data.inputs),
                    n_params=count_params(shown), fold_params=fold_params, fold_results=fold_results,

@@ -83,14 +83,27 @@ def _sum_of_squares(objective):
 
 def batch(data, loss: str, lights) -> tuple:
     """The optimiser's ``data`` tuple (see :func:`objectives`) for a fit on ``lights`` (the other
-    lights of ``data.fit_lights`` get weight 0, so every subset shares one compiled step)."""
+    lights of ``data.fit_lights`` get weight 0, so every subset shares one compiled step); kept
+    in ``data.memo`` (when the data has one) per loss and light set."""
+    memo = getattr(data, "memo", None)
+    key = ("batch", loss, tuple(sorted(set(lights))))
+    if memo is not None and key in memo:
+        return memo[key]
     on = np.asarray([n in set(lights) for n in data.fit_lights], np.float32)
     weight = on[:, None, None] * np.asarray(data.weight, np.float32)[None]
     exposure = data.light_exposures() if loss == "lab" else np.float32(data.exposure)
     target, offset = encoded_targets(data.targets, loss, jnp.asarray(exposure, jnp.float32),
                                      data.halves, weight)
-    return (data.inputs.buffers, data.inputs.subset(data.fit_lights), target, jnp.asarray(weight),
-            jnp.asarray(exposure, jnp.float32), jnp.asarray(data.film), jnp.asarray(offset, jnp.float32))
+    stacked = memo.get(("fit lights",)) if memo is not None else None
+    if stacked is None:
+        stacked = data.inputs.subset(data.fit_lights)
+        if memo is not None:
+            memo[("fit lights",)] = stacked
+    out = (data.inputs.buffers, stacked, target, jnp.asarray(weight),
+           jnp.asarray(exposure, jnp.float32), jnp.asarray(data.film), jnp.asarray(offset, jnp.float32))
+    if memo is not None:
+        memo[key] = out
+    return out
 
 
 def run_fit(model: Model, data, cfg, lights, p0: dict, desc: str = "fit",

@@ -156,7 +156,7 @@ def fit_case_model(model, fd, sd, cfg, desc: str):
     view's)."""
     from ..fit.fitting import fit_model, forward_ms
 
-    f = fit_model(model, fd, cfg, desc=desc, final=False)
+    f = fit_model(model, fd, cfg, desc=desc, final=False, score=fd is sd)
     if fd is sd:
         return f
     imgs = _images_at(model, f.fold_params, fd.folds, sd)
