@@ -42,6 +42,8 @@ __all__ = ["LinearImage", "image_jacobian", "linear_problem", "PER_PIXEL_LOSSES"
 
 #: losses whose residuals are a function of one pixel at a time (``flip`` adds pixel differences)
 PER_PIXEL_LOSSES = ("lab", "log", "srgb", "l2")
+#: losses that encode each channel alone (their per-pixel Jacobian F is diagonal)
+ELEMENTWISE_LOSSES = ("log", "srgb", "l2")
 #: the dense Jacobian block computed at once has at most this many entries (128 MiB of float32)
 CHUNK_ENTRIES = 32 * 2**20
 
@@ -181,13 +183,18 @@ def linear_problem(model: Model, image: LinearImage, batch: tuple, loss: str, sm
         m[rows] = a_live @ z + b_live
         return jnp.asarray(m.reshape(-1, 3))
 
+    elementwise = loss in ELEMENTWISE_LOSSES
+
     def linearise(z):
         r, f = both(pixels(z), k, t, jsw)
         r = np.asarray(r, np.float64).reshape(-1)[rows]
         f = np.asarray(f, np.float64)[live]
-        fb = sp.bsr_matrix((f, np.arange(live.size), np.arange(live.size + 1)),
-                           shape=(3 * live.size, 3 * live.size))
-        jac = (fb @ a_live).tocsr()
+        if elementwise:  # F is diagonal: scale A's rows (3× cheaper than 3 × 3 blocks)
+            jac = sp.diags(np.diagonal(f, axis1=1, axis2=2).reshape(-1)) @ a_live
+        else:
+            fb = sp.bsr_matrix((f, np.arange(live.size), np.arange(live.size + 1)),
+                               shape=(3 * live.size, 3 * live.size))
+            jac = (fb @ a_live).tocsr()
         rp, jp = (np.asarray(x, np.float64) for x in pen(jnp.asarray(z, jnp.float32)))
         h = (jac.T @ jac).toarray() + jp.T @ jp
         g = jac.T @ r + jp.T @ rp

@@ -19,6 +19,7 @@ from difftrans import metrics
 from difftrans.fit.fitting import FitConfig, fit_model, prepare_data
 from difftrans.fit.losses import encoded_targets, image_loss, lab, soft_clip
 from difftrans.fit.optimize import lbfgsb, levenberg_marquardt, lm_loop
+from difftrans.fit.solve import batch, objectives
 from difftrans.passes import PassOptions
 from difftrans.render.constraints import box_bounds, from_box, to_box
 from difftrans.render.registry import MODELS, make_model
@@ -207,3 +208,34 @@ def test_fit_help_names_every_optimizer_and_loss_and_says_how_a_fit_stops():
         assert name in text, name
     for phrase in ("convergence test", "parent", "--no-nest", "best start"):
         assert phrase in text, phrase
+
+
+@pytest.mark.parametrize("loss", ["log", "lab"])
+def test_the_linear_fit_sees_the_same_loss_and_gradient_as_the_objective(tiny_scene, loss):
+    """:mod:`difftrans.fit.linear`'s (H, g, S) at a random point: S = Σ r² of
+    :func:`~difftrans.fit.solve.objectives` and g = ½ ∇(Σ r²) by JAX autodiff of the render."""
+    from difftrans.fit import linear as LIN
+    from difftrans.fit.fitting import synthetic_data
+    from difftrans.render import prior_from_scene
+
+    sc = tiny_scene("skin_sphere", (16, 16))
+    sc = sc.with_lights(sc.lights[:4], heldout=[sc.lights[3].name])
+    prior = prior_from_scene(sc)
+    model = make_model("lut", prior, table_size=(6, 3), shadows=False)
+    cfg = FitConfig(loss=loss, passes=PassOptions(shadow_resolution=64, uv_resolution=32))
+    truth = model.init(prior)
+    truth = {"vlut": truth["vlut"]._replace(table=truth["vlut"].table * jnp.linspace(0.6, 1.4, 3)[None, :, None])}
+    data = synthetic_data(sc, model, truth, cfg)
+    lights = data.fit_lights[:2]
+    jd = batch(data, loss, lights)
+    linearise, _ = LIN.linear_problem(model, LIN.image_jacobian(model, data), jd, loss)
+    objective, _ = objectives(model, loss, 0.0, "box")
+    z0 = to_box(model.constraints, model.init(prior))
+    flat, unravel = jax.flatten_util.ravel_pytree(z0)
+    z = np.asarray(flat) * np.random.default_rng(7).uniform(0.7, 1.3, flat.shape)
+    _, g, s = linearise(z)
+    want_s = float(objective(unravel(jnp.asarray(z, jnp.float32)), jd)) + float(jd[6])
+    want_g = 0.5 * np.asarray(jax.flatten_util.ravel_pytree(
+        jax.grad(objective)(unravel(jnp.asarray(z, jnp.float32)), jd))[0])
+    assert s == pytest.approx(want_s, rel=1e-4)
+    np.testing.assert_allclose(g, want_g, rtol=2e-3, atol=2e-4 * np.abs(want_g).max())
