@@ -627,7 +627,8 @@ def fit_model(model: Model, data: FitData, cfg: FitConfig, *, desc: str | None =
             cross-validated fit of the light's own fold).
         parents: a memo of fits shared by the fits on this ``data`` (the parent models' fits are
             reused from it, and this fit is stored in it); None: ``data.memo``.
-        score: False leaves ``scores`` None (a caller that scores the fit on another view).
+        score: False leaves ``scores`` None and ``forward_ms`` NaN (a caller that scores and
+            times the fit on another view).
     """
     cfg.validate()
     missing = model.passes - data.inputs.passes
@@ -654,7 +655,8 @@ def fit_model(model: Model, data: FitData, cfg: FitConfig, *, desc: str | None =
     fit = ModelFit(model=model, params=params, result=fold_results[0], heldout_images=images,
                    scores=data.scorer.score(images) if score else None,
                    train_mean=_train_mean(model, params, data) if split else {},
-                   fit_seconds=fit_seconds, forward_ms=forward_ms(model, shown, data.inputs),
+                   fit_seconds=fit_seconds,
+                   forward_ms=forward_ms(model, shown, data.inputs) if score else float("nan"),
                    n_params=count_params(shown), fold_params=fold_params, fold_results=fold_results,
                    restarts=_restart_spread(model, per_start, losses, data, [x.label for x in st])
                    if cfg.restarts else {},

@@ -143,6 +143,22 @@ def _fold_rows(f: ModelFit, data: FitData) -> list[dict]:
             for (tr, he), r in zip(data.folds, f.fold_results, strict=True)]
 
 
+def _starts_doc(f) -> dict:
+    """The fit's starts and nesting: the registry parent whose fit was nested into the starts,
+    whether the nesting reproduces the parent exactly (and why not), and per fold which start's
+    fit was chosen and how (training loss among one optimum, or inner validation)."""
+    from ..render.nesting import nesting_notes, parent_model
+
+    parent = parent_model(f.model)
+    notes = nesting_notes(f.model, parent) if parent is not None else []
+    folds = [r.extra.get("starts", {}) for r in f.fold_results]
+    return {"parent": f.parent, "registry_parent": parent.name if parent is not None else None,
+            "exact": not notes, "nesting_notes": notes, "n_starts": f.n_starts,
+            "per_fold": [{"chosen": s.get("chosen"), "method": s.get("method"),
+                          "starts": s.get("starts"), "final_losses": s.get("final_losses")}
+                         for s in folds]}
+
+
 def report_document(outcome: FitOutcome) -> dict:
     """The report.json content (computed once per outcome)."""
     if outcome.document is None:
@@ -197,6 +213,7 @@ def _report_document(outcome: FitOutcome) -> dict:
         "compile_seconds": f.result.compile_seconds, "step_compiles": f.result.compiles,
         "loss_curve": [float(x) for x in f.result.losses],
         "restarts": f.restarts,
+        "starts": _starts_doc(f),
         **({"regularisation": f.regularisation} if f.regularisation else {}),
         "params": flatten_params(f.params),
         "config": _config_dict(outcome.config),
@@ -349,6 +366,15 @@ def _markdown(doc: dict, images: list[str]) -> str:
         "per frame (one light, median of 5, this machine).",
         "",
     ]
+    st = doc.get("starts") or {}
+    if st.get("registry_parent"):
+        how = "exactly" if st["exact"] else "approximately (" + "; ".join(st["nesting_notes"]) + ")"
+        used = "nested into its starts" if st.get("parent") else "not used (--no-nest)"
+        chosen = ", ".join(f"{p['chosen']} ({p['method']})" for p in st["per_fold"])
+        lines += [f"Starts: {st['n_starts']} per fit; the parent `{st['registry_parent']}` (which this "
+                  f"model contains {how}) {used}; chosen per fold: {chosen}.", ""]
+    else:
+        lines += ["Starts: this model has no registry parent (it contains no simpler family).", ""]
     if doc["status"] == "diverged":
         lines += [f"**The fit diverged** ({doc['status_reason']}): the parameters are the best iterate "
                   f"(step {doc['best_step']}); lower --lr or use --optimizer lbfgs.", ""]
