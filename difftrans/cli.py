@@ -339,7 +339,8 @@ def models():
 _FIT_FLAGS = {"spp": "--spp", "score_spp": "--score-spp", "steps": "--steps", "optimizer": "--optimizer",
               "restarts": "--restarts", "seed": "--seed", "loss": "--loss", "lr": "--lr",
               "model": "--model", "folds": "--folds", "target": "--target", "margin": "--margin",
-              "regularise": "--regularise"}
+              "regularise": "--regularise", "train_directions": "--train-directions",
+              "train_directions_spp": "--train-directions-spp"}
 
 
 def _folds(value: str):
@@ -402,6 +403,8 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
         margin: Annotated[float, typer.Option(help="auto: the cheapest candidate within this debiased ΔE*ab of the best (paired interval)")] = defaults.MARGIN,
         regularise: Annotated[str, typer.Option(help="penalty weights of regularised models (lut): fixed | cv (nested cross-validation per fold)")] = "fixed",
         nest: Annotated[bool, typer.Option(help="also start each fit from its parent family's fit (e.g. lut from wrap, wrap from lambert); --no-nest: its own starts only")] = True,
+        train_directions: Annotated[int, typer.Option(help="extra directional lights spread over the sphere that only train (every fold; never scored): e.g. 32 for the learned model")] = 0,
+        train_directions_spp: Annotated[int, typer.Option(help="spp of the training directions' ground truth")] = 16,
         overwrite: OverwriteOpt = False):
     """Fit a trick to Mitsuba ground truth; write params.json, report.json and report.md.
 
@@ -429,7 +432,8 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
         cfg = FitConfig(spp=spp, score_spp=score_spp, steps=steps, optimizer=optimizer,
                         restarts=restarts, seed=seed, loss=loss, lr=lr, folds=_folds(folds),
                         adaptive=adaptive, target=target, margin=margin, regularise=regularise,
-                        nest=nest,
+                        nest=nest, train_directions=train_directions,
+                        train_directions_spp=train_directions_spp,
                         passes=PassOptions(supersample=supersample, shadow_resolution=shadow_res,
                                            uv_resolution=uv_res)).validate()
         options = _parse_options(option, model)

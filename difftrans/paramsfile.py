@@ -227,6 +227,8 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
             except (TypeError, ValueError):
                 raise ValueError(f"params[{key!r}]: expected a (nested) list of numbers.") from None
             want = tuple(spec.shape)
+            if arr.size == 0 and int(np.prod(want)) == 0:  # JSON keeps no shape of an empty array
+                arr = arr.reshape(want)
             if arr.shape != want:
                 raise ValueError(f"params[{key!r}]: expected shape {list(want)}, got {list(arr.shape)}.")
             problem = spec.constraint.check(arr)

@@ -84,6 +84,11 @@ CONFIGS = {
     "tsd_tsm": Config("tsd_tsm"),
     "tsd_tsm_gaussians": Config("tsd_tsm", {"kernel": "gaussians", "n_gauss": 2, "edge": "normalize",
                                             "stretch": False, "mix": False, "shadows": False}),
+    # the learned network: defaults (4 blur widths, 2 hidden layers of 16, shadowed); one hidden
+    # layer of 4 over 2 widths, normalised edges, no stretch, unshadowed
+    "learned": Config("learned"),
+    "learned_small": Config("learned", {"width": 4, "depth": 1, "n_blur": 2, "edge": "normalize",
+                                        "stretch": False, "shadows": False}),
 }
 
 #: the JAX model / gradient tests' configurations: label -> (model, options)

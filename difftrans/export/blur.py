@@ -106,11 +106,21 @@ def jax_texel_irradiance(term, params, buffers, light) -> np.ndarray:
     return np.asarray(texel_irradiance(buffers.uv, light, o["shadows"], o["bias"]))
 
 
+def _ladder_maps(term, params, buffers, light) -> list[np.ndarray]:
+    """The light maps of a ``ladder`` kernel (fixed widths, each its own map): the term's own
+    per-width blurs (its per-light cache, :attr:`~difftrans.render.term.Term.light_cache`)."""
+    return list(np.asarray(term.light_cache(buffers, light)))
+
+
 def jax_light_map(term, params, buffers, light) -> np.ndarray:
-    """[N, N, 3] the JAX model's blurred light map (what its render looks up at each pixel's uv)."""
+    """[N, N, 3] the JAX model's blurred light map (what its render looks up at each pixel's uv;
+    a ``ladder`` kernel's terms read only the per-width maps: their mean, as the vertical pass
+    with equal weights makes it)."""
     from difftrans.render.tsd import blur_texture, prepare_blur, texel_irradiance
 
     o = term.options
+    if o["kernel"] == "ladder":
+        return np.mean(_ladder_maps(term, params, buffers, light), axis=0)
     prep = prepare_blur(params, o["kernel"], buffers.uv, stretch=o["stretch"], edge=o["edge"],
                         levels=o["levels"])
     irr = texel_irradiance(buffers.uv, light, o["shadows"], o["bias"])
@@ -125,6 +135,8 @@ def jax_component_maps(term, params, buffers, light) -> list[np.ndarray]:
     from difftrans.render.tsd_tsm import component_light_maps
 
     o = term.options
+    if o["kernel"] == "ladder":
+        return _ladder_maps(term, params, buffers, light)
     irr = texel_irradiance(buffers.uv, light, o["shadows"], o["bias"])
     maps = component_light_maps(params, o["kernel"], buffers.uv, irr, stretch=o["stretch"],
                                 edge=o["edge"], levels=o["levels"])

@@ -89,6 +89,17 @@ class Dialect:
             line = f"static const {f3} {name}[{len(rows)}] = {{ {items} }};"
         return (f"// {comment}\n" if comment else "") + line
 
+    def const_floats(self, name: str, values, comment: str = "") -> str:
+        """A constant array of floats (a network's weights, flattened row-major)."""
+        vals = [flit(x) for x in values]
+        if not vals:
+            raise ValueError(f"shader constant {name}: an array needs at least one value.")
+        if self.name == "glsl":
+            line = f"const float {name}[{len(vals)}] = float[{len(vals)}]({', '.join(vals)});"
+        else:
+            line = f"static const float {name}[{len(vals)}] = {{ {', '.join(vals)} }};"
+        return (f"// {comment}\n" if comment else "") + line
+
     def uniform(self, typ: str, name: str, comment: str = "") -> str:
         """A uniform of a placeholder type (``f3``, ``m4``, ``float``, ``int``, ``DtLight``)."""
         if typ == "m4":

@@ -125,6 +125,10 @@ class FitConfig:
     pass_spp: int | None = None
     regularise: str = "fixed"
     nest: bool = True
+    #: extra directional lights over the sphere that only train (never scored, never held out)
+    train_directions: int = 0
+    #: samples per pixel of their ground truth (two halves; the loss tolerates the noise)
+    train_directions_spp: int = 16
 
     def validate(self):
         if self.optimizer not in OPTIMIZERS:
@@ -152,6 +156,14 @@ class FitConfig:
         if self.tol < 0 or self.smoothness < 0 or self.margin < 0:
             raise ValueError(f"tol: tolerance, smoothness and margin must be >= 0, got tol {self.tol!r}, "
                              f"smoothness {self.smoothness!r}, margin {self.margin!r}.")
+        for name in ("train_directions", "train_directions_spp"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "train_directions" else 2):
+                raise ValueError(f"{name}: must be a whole number >= "
+                                 f"{0 if name == 'train_directions' else 2}, got {v!r}.")
+        if self.train_directions > 256:
+            raise ValueError(f"train_directions: at most 256 (each is a ground-truth render), got "
+                             f"{self.train_directions!r}.")
         if not isinstance(self.nest, bool):
             raise ValueError(f"nest: expected true or false, got {self.nest!r}.")
         if self.regularise not in ("fixed", "cv"):
@@ -363,14 +375,59 @@ def _scorer(scene: Scene, names, halves, weight, film, cfg: FitConfig) -> Scorer
                   b=cfg.bootstrap, seed=cfg.seed, settings=dict(halves.settings))
 
 
+#: the name prefix of :func:`training_directions`' lights
+TRAIN_DIRECTION_PREFIX = "train_dir"
+
+
+def training_directions(scene: Scene, n: int) -> tuple:
+    """``n`` directional lights spread evenly over the sphere (a Fibonacci lattice), for training
+    only: each has the irradiance the scene's lights give at the object's centre on average
+    (directional: their intensity; point and spot: intensity / distance²), named
+    ``train_dir00`` …
+
+    Raises:
+        ValueError: a scene light already has such a name.
+    """
+    from ..scene import Light
+
+    if n <= 0:
+        return ()
+    taken = [lt.name for lt in scene.lights if lt.name.lower().startswith(TRAIN_DIRECTION_PREFIX)]
+    if taken:
+        raise ValueError(f"train_directions: the scene's light {taken[0]!r} uses the reserved prefix "
+                         f"{TRAIN_DIRECTION_PREFIX!r}; rename it.")
+    centre, _ = scene.mesh.bounding_sphere
+    irr = []
+    for lt in scene.lights:
+        i = np.asarray(lt.intensity, np.float64)
+        if lt.type == "directional":
+            irr.append(i)
+        else:
+            irr.append(i / max(float(np.sum((np.asarray(lt.position) - np.asarray(centre)) ** 2)), 1e-12))
+    e = np.mean(irr, axis=0)
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * k
+    r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    towards = np.stack([r * np.cos(phi), z, r * np.sin(phi)], -1)  # from the object to the light
+    return tuple(Light(name=f"{TRAIN_DIRECTION_PREFIX}{i:02d}", type="directional",
+                       intensity=tuple(float(x) for x in e),
+                       direction=tuple(float(x) for x in -towards[i])) for i in range(n))
+
+
 def prepare_data(scene: Scene, passes, cfg: FitConfig) -> FitData:
     """Ground truth, passes, folds and scoring references for models needing ``passes``.
+
+    With ``cfg.train_directions`` = N > 0 the data's scene has N more directional lights
+    (:func:`training_directions`) whose ground truth (``cfg.train_directions_spp``) joins every
+    fold's training lights; they are never held out or scored.
 
     Raises:
         ValueError: no training or no held-out light, too few lights for the folds, empty mask,
             black ground truth.
     """
     cfg.validate()
+    extra = training_directions(scene, cfg.train_directions)
     names = tuple(lt.name for lt in scene.lights)
     if cfg.cross_validated:
         if len(names) < 2:
@@ -387,11 +444,22 @@ def prepare_data(scene: Scene, passes, cfg: FitConfig) -> FitData:
         if not train:
             raise ValueError("split: every light is held out; leave at least one for training.")
         folds, fit_lights, scored = ((train, held),), train, held
+    if extra:
+        extra_names = tuple(lt.name for lt in extra)
+        scene = scene.with_lights(scene.lights + extra, heldout=scene.heldout)
+        folds = tuple((tr + extra_names, he) for tr, he in folds)
     inputs = build_inputs(scene, passes, cfg.passes)
     weight, film = _alignment(scene, inputs)
     t0 = time.perf_counter()
     train = render_halves(scene, fit_lights, spp=cfg.spp, seed=cfg.truth_seed,
                           pass_spp=training_pass_spp(scene, cfg), desc="ground truth (two halves)")
+    if extra:
+        more = render_halves(scene, extra_names, spp=cfg.train_directions_spp, seed=cfg.truth_seed,
+                             pass_spp=training_pass_spp(scene, replace(cfg, spp=cfg.train_directions_spp)),
+                             desc="training directions (two halves)")
+        train = replace(train, a=np.concatenate([train.a, more.a]), b=np.concatenate([train.b, more.b]),
+                        spp=np.concatenate([np.asarray(train.spp), np.asarray(more.spp)]))
+        fit_lights = fit_lights + extra_names
     first = min(cfg.min_score_spp, cfg.score_spp) if cfg.adaptive else cfg.score_spp
     halves = render_halves(scene, scored, spp=first, seed=defaults.SCORE_SEED, pass_spp=cfg.pass_spp,
                            desc="scoring reference")

@@ -34,7 +34,7 @@ from ..render.model import Model
 from .losses import encoded_targets, loss_norm, ramp_residuals, residuals
 from .optimize import COORDS, lm_loop, resolve_optimizer, run_optimizer
 
-__all__ = ["objectives", "batch", "batch_offset", "run_fit", "loss_at", "jacobian_key"]
+__all__ = ["objectives", "batch", "cached_batch", "batch_offset", "run_fit", "loss_at", "jacobian_key"]
 
 
 def jacobian_key(model: Model) -> tuple:
@@ -106,6 +106,23 @@ def batch(data, loss: str, lights) -> tuple:
     return out
 
 
+def cached_batch(model: Model, data, loss: str, lights) -> tuple:
+    """:func:`batch` with the fit lights' per-light caches of ``model``'s terms filled in
+    (:meth:`~difftrans.render.model.Model.with_light_cache`; computed once per data and term set,
+    kept in ``data.memo``). The same tuple as :func:`batch` for a model without such terms."""
+    out = batch(data, loss, lights)
+    if not model.light_cached:
+        return out
+    memo = getattr(data, "memo", None)
+    key = ("light cache", tuple(sorted(t.cache_key for t in model.terms if t.light_cache is not None)))
+    stacked = memo.get(key) if memo is not None else None
+    if stacked is None:
+        stacked = model.with_light_cache(out[0], out[1])
+        if memo is not None:
+            memo[key] = stacked
+    return (out[0], stacked) + tuple(out[2:])
+
+
 def run_fit(model: Model, data, cfg, lights, p0: dict, desc: str = "fit",
             memo: dict | None = None):
     """(FitResult, fitted params): one optimisation of ``model`` from ``p0`` (constrained values)
@@ -117,7 +134,7 @@ def run_fit(model: Model, data, cfg, lights, p0: dict, desc: str = "fit",
     cons = model.constraints
     name = resolve_optimizer(cfg.optimizer, count_params(model.shapes()), model.linear)
     coords = COORDS[name]
-    jdata = batch(data, cfg.loss, lights)
+    jdata = cached_batch(model, data, cfg.loss, lights)
     box = coords == "box"
     x0 = to_box(cons, p0) if box else to_unconstrained(cons, p0)
     bounds = box_bounds(cons, p0) if box else None
@@ -145,7 +162,7 @@ def run_fit(model: Model, data, cfg, lights, p0: dict, desc: str = "fit",
 def loss_at(model: Model, data, cfg, lights, params: dict) -> float:
     """The fitting loss of ``params`` on the lights ``lights`` (what :func:`run_fit` minimises)."""
     fn = _jitted_objective(model, cfg.loss, float(cfg.smoothness))
-    return float(fn(to_box(model.constraints, params), batch(data, cfg.loss, lights)))
+    return float(fn(to_box(model.constraints, params), cached_batch(model, data, cfg.loss, lights)))
 
 
 def batch_offset(data, loss: str, lights) -> float:

@@ -180,6 +180,10 @@ class LightInput:
         shadow_map: light-space depth of every occluder, object and solids (None unless asked).
         exact: ray-cast references (None unless asked for).
         backdrop: [Hk, Wk, 3] radiance behind the volume with this light, W·mm⁻²·sr⁻¹ (fog scenes).
+        cached: {term cache key: pytree} per-light results of terms that do not depend on their
+            parameters (:attr:`~difftrans.render.term.Term.light_cache`), filled by
+            :meth:`~difftrans.render.model.Model.with_light_cache` for a fit's lights (None: each
+            term computes them itself); never built by the pass builder.
     """
 
     light: LightArrays
@@ -187,6 +191,7 @@ class LightInput:
     shadow_map: LightMap | None = None
     exact: LightExact | None = None
     backdrop: jax.Array | None = None
+    cached: dict | None = None
 
 
 @pytree_dataclass(static=("eta", "roughness", "specular"))

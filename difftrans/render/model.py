@@ -14,6 +14,8 @@ sub-samples; inside a term everything is per sub-sample ``[Hk, Wk, ...]``; lengt
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -188,6 +190,22 @@ class Model:
         r = self.penalty_residuals(params)
         return jnp.sum(r * r)
 
+    @property
+    def light_cached(self) -> bool:
+        """Some term has per-light work that does not depend on its parameters
+        (:attr:`~.term.Term.light_cache`)."""
+        return any(t.light_cache is not None for t in self.terms)
+
+    def with_light_cache(self, buffers: Buffers, lights: LightInput) -> LightInput:
+        """The stacked ``lights`` with every caching term's per-light results stored in
+        ``lights.cached`` (computed once here, read by every later evaluation: a fit's steps
+        render the same lights hundreds of times). Unchanged when no term caches."""
+        terms = [t for t in self.terms if t.light_cache is not None]
+        if not terms:
+            return lights
+        fresh = _light_cache_fn(tuple(terms))(buffers, lights)
+        return dataclasses.replace(lights, cached={**(lights.cached or {}), **fresh})
+
     # ---- evaluation ------------------------------------------------------------------------
     def prepare(self, params: dict, buffers: Buffers) -> dict:
         """Light-independent intermediate values of every term (see :attr:`Term.prepare`)."""
@@ -241,3 +259,12 @@ class Model:
 
     def __eq__(self, other):
         return isinstance(other, Model) and self.key == other.key
+
+
+@functools.lru_cache(maxsize=64)
+def _light_cache_fn(terms: tuple):
+    """The jitted per-light cache of ``terms`` over a stack of lights (one compile per term set)."""
+    def run(buffers, lights):
+        return {t.cache_key: jax.lax.map(lambda lt, t=t: t.light_cache(buffers, lt), lights,
+                                         batch_size=LIGHT_BATCH) for t in terms}
+    return jax.jit(run)

@@ -29,6 +29,7 @@ from . import (  # noqa: F401
     filament,
     fog,
     hdrp,
+    learned,
     localthickness,
     preintegrated,
     ssss,
@@ -277,6 +278,11 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
               candidates=(_c("tsd_tsm", "tsd_tsm"),
                           _c("tsd_tsm 3 gaussians", "tsd_tsm", False, kernel="gaussians", n_gauss=3)),
               parent=_to("tsd", *_TSD_OPTIONS)),
+    # the atlas passes of texture-space diffusion at K widths, then a small network per pixel and
+    # light: the costliest screen pass here; fitted, not chosen by ``auto``
+    ModelSpec("learned", "learned: a tiny per-pixel MLP over the passes weighting the sharp, "
+              "texture-space blurred and transmitted light per channel", (Use("learned_mlp"),),
+              cost=6, parent=_to("lambert", "shadows", "bias")),
 )}
 
 MODEL_NAMES = tuple(MODELS)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BURLEY_GAUSS_SIGMAS", "BURLEY_GAUSS_WEIGHTS", "RADIUS_SIGMAS", "MAX_RADIUS",
+__all__ = ["BURLEY_GAUSS_SIGMAS", "BURLEY_GAUSS_WEIGHTS", "RADIUS_SIGMAS", "MAX_RADIUS", "ladder_sigmas",
            "BlurKernel", "blur_kernel", "tap_radius", "burley_gauss_cdf_error"]
 
 #: the unit-d Burley profile (e^{−r} + e^{−r/3})/(8πr) as Σ a_j G(s_j², r): standard deviations
@@ -63,6 +63,11 @@ def burley_gauss_cdf_error() -> float:
     return float(np.abs(gauss - burley).max())
 
 
+def ladder_sigmas(blur_mm: float, n: int) -> np.ndarray:
+    """[n] fixed blur widths σ_k = blur_mm · 2^k, mm (the ``ladder`` kernel's components)."""
+    return float(blur_mm) * 2.0 ** np.arange(int(n), dtype=np.float64)
+
+
 def blur_kernel(options: dict, params) -> BlurKernel:
     """The exported kernel of a TSD term (``options``: the term's options, ``params``: its NamedTuple)."""
     kind = options["kernel"]
@@ -78,6 +83,11 @@ def blur_kernel(options: dict, params) -> BlurKernel:
         return BlurKernel(kind, sig, w, edge, True,
                           "sum of Gaussians (shared variances, per-channel weights): each Gaussian "
                           "separably, combined per channel; exact")
+    if kind == "ladder":  # fixed widths, each read as its own light map (the learned network)
+        sig = ladder_sigmas(options["blur_mm"], options["n_blur"])
+        j = sig.size
+        return BlurKernel(kind, np.repeat(sig[:, None], 3, axis=1), np.full((j, 3), 1.0 / j), edge, True,
+                          "fixed Gaussian widths blur_mm x 2^k, each its own light map; exact")
     if kind == "burley":
         d = np.asarray(params.d, np.float64)
         s = np.asarray(BURLEY_GAUSS_SIGMAS)[:, None]

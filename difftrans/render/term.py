@@ -269,6 +269,24 @@ class Term:
     #: (:meth:`~difftrans.render.constraints.Constraint.to_box`), so a model of such terms is
     #: image = A·z + b exactly and is fitted with one Jacobian (:mod:`difftrans.fit.linear`)
     linear: bool = False
+    #: (buffers, light) -> pytree: per-light work that does not depend on the parameters (e.g.
+    #: fixed-width blurs of the light map), computed once per fit by
+    #: :meth:`~difftrans.render.model.Model.with_light_cache` and read back from
+    #: ``light.cached[term.cache_key]`` by the term's ``render`` (which computes it itself when absent)
+    light_cache: Callable | None = None
+
+    @property
+    def cache_key(self) -> str:
+        """The term's key in :attr:`~difftrans.render.buffers.LightInput.cached`."""
+        return f"{self.kind}:{self.name}:{hash(self.key) & 0xFFFFFFFF:08x}"
+
+    def cached(self, light, buffers):
+        """This term's per-light cache for ``light`` (:attr:`light_cache`): the stored one, or
+        computed now."""
+        c = getattr(light, "cached", None)
+        if c is not None and self.cache_key in c:
+            return c[self.cache_key]
+        return self.light_cache(buffers, light)
 
     @property
     def spec(self) -> TermKind:

@@ -77,7 +77,8 @@ from .tsd import (
 )
 
 __all__ = ["GaussTSM", "GaussiansTSM", "tsd_tsm_term", "kernel_components", "entry_uv",
-           "component_preps", "component_light_maps", "tsm_transmission", "transmission_curve", "TSM_KERNELS",
+           "component_preps", "component_light_maps", "component_pass", "tsm_transmission", "transmission_curve",
+           "TSM_KERNELS",
            "TSD_TSM"]
 
 TSM_KERNELS = ("gauss", "gaussians")
@@ -265,6 +266,22 @@ COMPONENT_TERM = """\
 """
 
 
+def component_pass(b, n: int, reader: str) -> str:
+    """The code of the atlas pass that makes one light map per kernel component
+    (``dt_tsd_component``, textures ``dt_tsd_comp<j>``, j < ``n``; ``reader``: who reads them),
+    for the caller to place after :func:`~difftrans.render.tsd.shader_passes`."""
+    code = [b.texture(f"tsd_comp{j}", f"component {j}'s blurred light map (float RGB, bilinear, "
+                      "clamp to edge)", {"what": f"output of dt_tsd_component({j}) for this light",
+                                         "filter": "bilinear", "address": "clamp to edge"}, inline=True)
+            for j in range(n)]
+    calls = "\n".join(f"    {'if' if j == 0 else 'else if'} (j == {j}) dt_tsd_blur_v{j}(ij, num, den);"
+                      for j in range(n))
+    code.append(b.r(COMPONENT, calls=calls))
+    b.entry("dt_tsd_component", f"atlas pass 3b (per component j): texel -> that component's light "
+                                f"map ({reader})")
+    return "\n".join(code)
+
+
 def _shader(b, t, p):
     o = t.options
     T = t.name
@@ -281,16 +298,7 @@ def _shader(b, t, p):
     code = [shader_passes(b, t, p), b.r(ENTRY_UV)]
     J = int(np.asarray(kernel_components(p, o["kernel"])[0]).shape[0])
     if o["kernel"] == "gaussians":
-        for j in range(J):
-            code.append(b.texture(f"tsd_comp{j}", f"component {j}'s blurred light map (float RGB, "
-                                  "bilinear, clamp to edge)",
-                                  {"what": f"output of dt_tsd_component({j}) for this light",
-                                   "filter": "bilinear", "address": "clamp to edge"}, inline=True))
-        calls = "\n".join(f"    {'if' if j == 0 else 'else if'} (j == {j}) dt_tsd_blur_v{j}(ij, num, den);"
-                          for j in range(J))
-        code.append(b.r(COMPONENT, calls=calls))
-        b.entry("dt_tsd_component", "atlas pass 3b (per component j): texel -> that component's "
-                                    "light map (read by the translucent shadow map lookup)")
+        code.append(component_pass(b, J, "read by the translucent shadow map lookup"))
         texs = [f"dt_tsd_comp{j}" for j in range(J)]
     else:
         texs = [f"dt_{T}_light_map"]

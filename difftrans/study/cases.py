@@ -134,7 +134,10 @@ def case_data(sc, passes, fit_cfg, score_cfg, fit_res: int):
         return score, score
     small = sc.with_resolution(*scene_resolution(sc.resolution, fit_res))
     fit = prepare_data(small, passes, fit_cfg)
-    if fit.folds != score.folds:
+    # the fit view may train on more lights (FitConfig.train_directions), never hold out others
+    if len(fit.folds) != len(score.folds) or any(
+            fh != sh or not set(st) <= set(ft)
+            for (ft, fh), (st, sh) in zip(fit.folds, score.folds, strict=True)):
         raise AssertionError("folds: the fit and score views disagree (folds depend on the lights).")
     return replace(fit, prior=score.prior), score
 

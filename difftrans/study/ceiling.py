@@ -57,7 +57,7 @@ import numpy as np
 
 __all__ = ["CEILING_PASSES", "Features", "object_features", "fog_features", "scene_features",
            "RegressorConfig", "fit_regressor", "predict", "cross_validated_images", "Stacked",
-           "with_bases"]
+           "with_bases", "TreesConfig", "trees_cross_validated_images"]
 
 #: passes the object features read (built once with the candidates' passes)
 CEILING_PASSES = frozenset({"screen", "curvature", "depth_map", "shadow_map", "uv", "local_thickness",
@@ -409,4 +409,120 @@ def cross_validated_images(train_feats: Features, train_names, targets: np.ndarr
             chosen.append(k)
         sidx = [score_names.index(n) for n in held]
         out[sidx] = predict(params, stats, sf, sidx)
+    return out, time.perf_counter() - t0
+
+
+# ---- gradient-boosted trees: a learner made for tabular data -----------------------------------
+
+@dataclass(frozen=True)
+class TreesConfig:
+    """Per-channel gradient-boosted regression trees (scikit-learn's
+    ``HistGradientBoostingRegressor``): at most ``max_iter`` trees of ``max_leaf_nodes`` leaves
+    (≥ ``min_samples_leaf`` pixels each), learning rate ``lr``, L2 ``l2`` on the leaf values, on
+    ``pixels`` random training pixels; ``inner``: the number of trees chosen on training lights
+    held out of the fold's fit (as the MLP's training length)."""
+
+    max_iter: int = 300
+    lr: float = 0.1
+    max_leaf_nodes: int = 31
+    min_samples_leaf: int = 40
+    l2: float = 0.0
+    pixels: int = 60000
+    seed: int = 0
+    inner: bool = True
+
+
+#: the trees' target is log(TREES_EPS + π·L_c / E_c): the radiance relative to the light's
+#: unshadowed irradiance (scale-free, so a tree generalises across light intensities), in log
+#: so dark pixels count as the perceptual score counts them
+TREES_EPS = 1e-3
+
+
+def _tree_rows(feats: Features, idx, weight, targets=None):
+    """(x [N, F], E [N, 3], y [N, 3] or None, pixel index): the weighted pixels of lights ``idx``."""
+    x = feats.inputs()[list(idx)]
+    e = np.maximum(feats.bases[list(idx)][..., 0, :], 1e-12)
+    w = np.broadcast_to(np.asarray(weight, np.float32), x.shape[:3])
+    sel = np.flatnonzero(w.reshape(-1) > 0)
+    y = None
+    if targets is not None:
+        ratio = np.pi * np.maximum(np.asarray(targets, np.float64), 0.0) / e
+        y = np.log(TREES_EPS + ratio).reshape(-1, 3)[sel]
+    return x.reshape(-1, x.shape[-1])[sel], e.reshape(-1, 3)[sel], y, sel
+
+
+def _fit_trees(x, y, cfg: TreesConfig, n_iter: int | None = None) -> list:
+    from sklearn.ensemble import HistGradientBoostingRegressor
+
+    rng = np.random.default_rng(cfg.seed)
+    sel = np.arange(x.shape[0])
+    if sel.size > cfg.pixels:
+        sel = np.sort(rng.choice(sel, cfg.pixels, replace=False))
+    return [HistGradientBoostingRegressor(
+        max_iter=int(n_iter or cfg.max_iter), learning_rate=cfg.lr, max_leaf_nodes=cfg.max_leaf_nodes,
+        min_samples_leaf=cfg.min_samples_leaf, l2_regularization=cfg.l2, early_stopping=False,
+        random_state=cfg.seed).fit(x[sel], y[sel, c]) for c in range(3)]
+
+
+def _tree_images(models, feats: Features, idx, weight, every: int | None = None):
+    """[len(idx), H, W, 3] the trees' images; with ``every``: [S, len(idx), H, W, 3] after every
+    ``every``-th tree (one staged pass per channel)."""
+    x, e, _, sel = _tree_rows(feats, idx, weight)
+    shape = (len(idx),) + feats.bases.shape[1:3] + (3,)
+    if every is None:
+        g = np.stack([m.predict(x) for m in models], -1)[None] if sel.size else np.zeros((1, 0, 3))
+    else:
+        g = np.stack([np.stack([p for i, p in enumerate(m.staged_predict(x), start=1) if i % every == 0])
+                      for m in models], -1) if sel.size else np.zeros((models[0].n_iter_ // every, 0, 3))
+    out = np.zeros((g.shape[0], int(np.prod(shape[:3])), 3), np.float32)
+    out[:, sel] = np.maximum(np.exp(g) - TREES_EPS, 0.0) * e[None] / np.pi
+    out = out.reshape((g.shape[0],) + shape) * feats.mask[None, None, ..., None]
+    return out[0] if every is None else out
+
+
+def trees_cross_validated_images(train_feats: Features, train_names, targets: np.ndarray, weight,
+                                 exposure: float, folds, score_feats: Features, score_names,
+                                 cfg: TreesConfig = TreesConfig(),
+                                 chosen: list | None = None) -> tuple[np.ndarray, float]:
+    """Every scored light predicted by gradient-boosted trees trained on its fold's training
+    lights (arguments as :func:`cross_validated_images`, without stacking).
+
+    Per pixel and channel the trees predict log(ε + π·L_c/E_c) from the MLP's inputs
+    (:meth:`Features.inputs`); the image is (exp(g) − ε)·E/π, so it scales with the light. With
+    ``cfg.inner`` (and ≥ 3 training lights) the number of trees is chosen by the fit's ``log``
+    loss on a third of the training lights held out of a first fit (every 10th tree count), then
+    the trees are refitted on all of them with that count. ``chosen`` collects the counts.
+
+    Returns:
+        ([len(score_names), H, W, 3] images, training seconds).
+    """
+    import time
+
+    from ..fit.losses import encode
+
+    out = np.zeros(score_feats.bases.shape[:3] + (3,), np.float32)
+    t0 = time.perf_counter()
+    targets = np.asarray(targets, np.float32)
+    for train, held in folds:
+        idx = [train_names.index(n) for n in train]
+        n_iter = cfg.max_iter
+        if cfg.inner and len(idx) >= 3:
+            val = idx[1::3]
+            fit_idx = [i for i in idx if i not in val]
+            x, _, y, _ = _tree_rows(train_feats, fit_idx, weight, targets[fit_idx])
+            models = _fit_trees(x, y, cfg)
+            w = np.broadcast_to(np.asarray(weight, np.float32), (len(val),) + targets.shape[1:3])[..., None]
+            want = np.asarray(encode(targets[val], "log", exposure))
+            every = min(10, cfg.max_iter)
+            staged = _tree_images(models, train_feats, val, weight, every)  # [S, V, H, W, 3]
+            errs = [float(np.sum(w * (np.asarray(encode(img, "log", exposure)) - want) ** 2))
+                    for img in staged]
+            n_iter = every * (int(np.argmin(errs)) + 1)
+        x, _, y, _ = _tree_rows(train_feats, idx, weight, targets[idx])
+        models = _fit_trees(x, y, cfg, n_iter)
+        if chosen is not None:
+            chosen.append(n_iter)
+        sidx = [score_names.index(n) for n in held]
+        out[sidx] = _tree_images(models, score_feats, sidx, weight if score_feats is train_feats
+                                 else np.ones(score_feats.mask.shape, np.float32))
     return out, time.perf_counter() - t0

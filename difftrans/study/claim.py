@@ -258,6 +258,19 @@ def claim(p: dict) -> list[dict]:
                      "stacked": "; ".join(t.name for t in stacked),
                      "features": "; ".join(f_feats.names[1] + f_feats.names[0]),
                      "ceiling_seconds": ceiling_seconds})
+        # the best learned estimate of what per-pixel inputs allow, from a learner made for
+        # tabular data (an estimate, not a bound: nothing bounds its capacity or its fit)
+        if p.get("trees", True):
+            tcfg = C.TreesConfig(**p.get("trees_config", {}))
+            timgs, tsecs = C.trees_cross_validated_images(
+                f_feats, list(fd.inputs.light_names), fd.targets, fd.weight, fd.exposure, fd.folds,
+                s_feats, list(sd.scorer.lights), tcfg)
+            ceiling_seconds += tsecs
+            rows.append({**base, "experiment": "input_ceiling", "model": "input ceiling (gradient-boosted trees)",
+                         "family": "regressor", **score_row(scorer, scorer.score(timgs), lam.scores),
+                         "n_features": int(f_feats.inputs().shape[-1]), "n_bases": 1, "stacked": "",
+                         "features": "; ".join(f_feats.names[1] + f_feats.names[0]),
+                         "ceiling_seconds": tsecs})
 
     # 5. Mitsuba's spp sweep and 6. the case's costs
     ref_secs = _stream_seconds(sc, scorer.lights, scorer.spp, defaults.SCORE_SEED)

@@ -96,7 +96,11 @@ def claim_summary(table) -> list[dict]:
         scene = best["scene"]
         k = cost.get((scene, best["model"]), {})
         ka = cost.get((scene, auto.get("auto_choice", "")), {})
-        icr = ic[ic["case"] == case].iloc[0].to_dict() if ic is not None and (ic["case"] == case).any() else {}
+        # the MLP's row is the input ceiling; the gradient-boosted trees' the best learned estimate
+        ics = ic[ic["case"] == case] if ic is not None else None
+        trees = ics["model"].astype(str).str.contains("trees") if ics is not None else None
+        icr = ics[~trees].iloc[0].to_dict() if ics is not None and (~trees).any() else {}
+        itr = ics[trees].iloc[0].to_dict() if ics is not None and trees.any() else {}
         o = orc[orc["case"] == case] if orc is not None else None
         lo = float(best["look_lo"])
         s = {"case": case, "scene": scene, "material": best["material"], "kind": best["kind"],
@@ -114,6 +118,9 @@ def claim_summary(table) -> list[dict]:
              "input_ceiling": float(icr.get("look", np.nan)),
              "input_ceiling_lo": float(icr.get("look_lo", np.nan)),
              "input_ceiling_hi": float(icr.get("look_hi", np.nan)),
+             "input_trees": float(itr.get("look", np.nan)),
+             "input_trees_lo": float(itr.get("look_lo", np.nan)),
+             "input_trees_hi": float(itr.get("look_hi", np.nan)),
              "oracle_gap": float(o["gap"].median()) if o is not None and len(o) else np.nan}
         for d in _DIRS:
             s[f"look_{d}"] = float(best.get(f"look_{d}", np.nan))

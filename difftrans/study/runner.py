@@ -98,6 +98,7 @@ class StudyConfig:
     ceiling: bool = True
     mitsuba_spp: tuple = (1, 4, 16)
     regressor: tuple = ()  # RegressorConfig overrides as (key, value) pairs
+    trees: tuple = ()  # TreesConfig overrides as (key, value) pairs (the trees' input ceiling)
     stack: int = 2  # the best cross-validated tricks whose fold images join the input ceiling's bases
     cost_res: int = 512
     materials: tuple | None = None  # None: every Jensen preset (on scenes[0])
@@ -117,7 +118,8 @@ class StudyConfig:
         return StudyConfig(quick=True, res=(16, 16), fit_res=16, spp=8, score_spp=64, min_score_spp=32,
                            steps=15, shadow_res=64, uv_res=32, folds=2, per_family=1,
                            families=("lambert", "wrap", "fog"), mitsuba_spp=(1, 4),
-                           regressor=(("steps", 60), ("hidden", 16), ("pixels", 2000)), cost_res=32,
+                           regressor=(("steps", 60), ("hidden", 16), ("pixels", 2000)),
+                           trees=(("max_iter", 30), ("pixels", 2000)), cost_res=32,
                            materials=("skin1",), other_materials=None, scenes=("skin_sphere",),
                            dielectric_scene=None, failure_res=16, failure_score_spp=32,
                            failure_steps=15, shape_families=None)
@@ -140,7 +142,8 @@ class StudyConfig:
                 "uv_res": self.uv_res, "folds": self.folds, "per_family": self.per_family,
                 "families": list(self.families) if self.families else None, "oracle": self.oracle,
                 "ceiling": self.ceiling, "mitsuba_spp": list(self.mitsuba_spp),
-                "regressor": dict(self.regressor), "stack": self.stack, "cost_res": self.cost_res}
+                "regressor": dict(self.regressor), "trees_config": dict(self.trees), "stack": self.stack,
+                "cost_res": self.cost_res}
 
     def failure_params(self) -> dict:
         return {"res": self.failure_res, "spp": self.spp, "score_spp": self.failure_score_spp,

@@ -154,3 +154,36 @@ def test_thickness_range_is_measured_from_the_light_maps():
     from difftrans.render.registry import make_model
 
     assert make_model("depthmap", data.prior).terms[1].options["t_max"] == data.prior.thickness_scale
+
+
+def test_training_directions_spread_over_the_sphere_with_the_scenes_irradiance():
+    from difftrans.fit.fitting import training_directions
+
+    sc = tiny("skin_sphere", (16, 16))
+    extra = training_directions(sc, 64)
+    d = np.asarray([lt.direction for lt in extra])
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, rtol=1e-9)
+    assert np.linalg.norm(d.mean(axis=0)) < 0.05  # evenly spread: no net direction
+    # every direction has a neighbour within ~2 lattice spacings, none is repeated
+    cos = d @ d.T
+    np.fill_diagonal(cos, -1.0)
+    nearest = np.degrees(np.arccos(np.clip(cos.max(axis=1), -1.0, 1.0)))
+    assert nearest.min() > 5.0 and nearest.max() < 2.0 * np.degrees(np.sqrt(4.0 * np.pi / 64))
+    assert all(lt.type == "directional" and lt.name.startswith("train_dir") for lt in extra)
+    assert len({lt.name for lt in extra}) == 64 and training_directions(sc, 0) == ()
+
+
+def test_training_directions_train_every_fold_and_are_never_scored():
+    sc = tiny("skin_sphere", (8, 8), n_lights=3)
+    cfg = FitConfig(spp=4, score_spp=8, min_score_spp=8, folds=3, adaptive=False, passes=OPTS,
+                    pass_spp=2, train_directions=4, train_directions_spp=2)
+    data = prepare_data(sc, {"shadow_map"}, cfg)
+    extra = tuple(f"train_dir{i:02d}" for i in range(4))
+    own = tuple(lt.name for lt in sc.lights)
+    assert data.fit_lights == own + extra and data.targets.shape[0] == 7
+    assert set(data.heldout) == set(own)
+    for train, held in data.folds:
+        assert set(extra) <= set(train) and not set(extra) & set(held)
+    assert data.train_spp == 2  # the minimum: the directions render at their own (lower) spp
+    with pytest.raises(ValueError, match="train_directions"):
+        FitConfig(train_directions=-1).validate()

@@ -49,6 +49,8 @@ EXPECTED_PASSES = {
     "twosided": {"screen", "shadow_map"},
     "tsd_tsm": {"screen", "uv", "shadow_map", "depth_map"},
     "tsd_tsm_gaussians": {"screen", "uv", "depth_map"},
+    "learned": {"screen", "uv", "shadow_map", "depth_map", "curvature"},
+    "learned_small": {"screen", "uv", "depth_map", "curvature"},
 }
 
 # scalars: albedo/wrap 3 each, ramps K×3, N Gaussians: N variances + N×3 weights
@@ -72,13 +74,16 @@ EXPECTED_N = {
     "filament": 3 + 3 + 1 + 1, "filament_map": 3 + 3 + 1 + 1,
     "twosided": 9,
     "tsd_tsm": 9 + 6, "tsd_tsm_gaussians": 3 + 2 + 6 + 6,
+    # learned: F = 6 + 3K features, W units, D layers, (K + 2)·3 outputs, the falloff [3]
+    "learned": 18 * 16 + 16 + 16 * 16 + 16 + 16 * 18 + 18 + 3,
+    "learned_small": 12 * 4 + 4 + 4 * 12 + 12 + 3,
 }
 
 
 def test_registry_names():
     assert MODEL_NAMES == ("lambert", "wrap", "depthmap", "fog", "tsd", "combined", "preintegrated",
                            "lut", "transmittance", "localthickness", "ssss", "filament",
-                           "twosided", "tsd_tsm")
+                           "twosided", "tsd_tsm", "learned")
     assert set(EXPECTED_PASSES) == set(F.CONFIGS) == set(EXPECTED_N)
     assert {F.CONFIGS[c][0] for c in F.CONFIGS} == set(MODEL_NAMES)
 

@@ -143,3 +143,37 @@ def test_inner_validation_stops_before_the_regressor_overfits():
 
     assert min(chosen) < cfg.checkpoints  # it did stop early somewhere
     assert err(early) < 0.8 * err(late), (err(early), err(late), chosen)  # measured: 0.068 vs 0.130
+
+
+def _reflectance_case(n_lights=5, h=24, w=24, seed=1):
+    """L_c = E_c·f_c(g)/π with E the first basis (a light's irradiance) and a known f."""
+    feats, _ = _synthetic(n_lights, h, w, seed)
+    g = feats.geometry
+    f = (0.5 + 0.4 * np.tanh(2.0 * g[..., 0] * g[..., 1]))[..., None] * np.array([1.0, 0.6, 0.3])
+    f = f + 0.2 * (g[..., 2:3] > 0)  # a step: what trees draw and a smooth MLP does not
+    return feats, (feats.bases[..., 0, :] * f / np.pi).astype(np.float32)
+
+
+def test_trees_recover_a_known_reflectance_on_held_out_lights_and_scale_with_the_light():
+    feats, target = _reflectance_case()
+    names = [f"l{i}" for i in range(5)]
+    folds = ((tuple(names[:4]), (names[4],)),)
+    cfg = C.TreesConfig(max_iter=100, pixels=2000)
+    chosen = []
+    imgs, secs = C.trees_cross_validated_images(feats, names, target, np.ones((24, 24)),
+                                                1.0 / float(target.max()), folds, feats, names, cfg, chosen)
+    held = target[4]
+    rel = np.sqrt(np.mean((imgs[4] - held) ** 2)) / np.sqrt(np.mean(held**2))
+    assert rel < 0.1, rel
+    assert secs > 0 and len(chosen) == 1 and 10 <= chosen[0] <= 100
+    # without the geometry the trees cannot know f: far worse (the test can fail)
+    flat = C.Features(feats.bases, np.zeros_like(feats.geometry), feats.names, feats.mask)
+    imgs2, _ = C.trees_cross_validated_images(flat, names, target, np.ones((24, 24)),
+                                              1.0 / float(target.max()), folds, flat, names, cfg)
+    assert np.sqrt(np.mean((imgs2[4] - held) ** 2)) / np.sqrt(np.mean(held**2)) > 2 * rel
+    # the held-out light three times as bright: three times the image (the trees see ratios)
+    bright = C.Features(feats.bases * np.where(np.arange(5) == 4, 3.0, 1.0)[:, None, None, None, None],
+                        feats.geometry, feats.names, feats.mask)
+    imgs3, _ = C.trees_cross_validated_images(feats, names, target, np.ones((24, 24)),
+                                              1.0 / float(target.max()), folds, bright, names, cfg)
+    np.testing.assert_allclose(imgs3[4], 3.0 * imgs[4], rtol=1e-4, atol=1e-7)
