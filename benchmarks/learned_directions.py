@@ -39,6 +39,7 @@ def main():
     ap.add_argument("--material", default=None, help="replace the scene's material by this preset")
     ap.add_argument("--res", type=int, default=64)
     ap.add_argument("--fit-res", type=int, default=32)
+    ap.add_argument("--steps", type=int, default=None, help="the fits' step cap (default: the library's)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
 
@@ -56,11 +57,13 @@ def main():
     passes = frozenset().union(*(make_model(n).passes for n in names + ["lambert"]))
     cfg = FitConfig(spp=32, score_spp=2, adaptive=False, folds=4,
                     passes=PassOptions(shadow_resolution=512, uv_resolution=64), pass_spp=16)
+    if a.steps:
+        cfg = replace(cfg, steps=a.steps)
     score_cfg = replace(cfg, spp=1, score_spp=1024, adaptive=True, min_score_spp=64, target=0.02,
                         pass_spp=None)
     out = {"difftrans": str(Path(difftrans.__file__).parent), "scene": a.scene,
            "material": sc.material.name,
-           "directions_spp": a.directions_spp, "options": {k: v for k, v in opts.items()}, "runs": []}
+           "directions_spp": a.directions_spp, "steps": cfg.steps, "options": {k: v for k, v in opts.items()}, "runs": []}
     lam, sd, refined = None, None, False
     for n in a.directions:
         c = replace(cfg, train_directions=n, train_directions_spp=a.directions_spp)
