@@ -156,11 +156,10 @@ class FitConfig:
         if self.tol < 0 or self.smoothness < 0 or self.margin < 0:
             raise ValueError(f"tol: tolerance, smoothness and margin must be >= 0, got tol {self.tol!r}, "
                              f"smoothness {self.smoothness!r}, margin {self.margin!r}.")
-        for name in ("train_directions", "train_directions_spp"):
+        for name, lo in (("train_directions", 0), ("train_directions_spp", 2)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "train_directions" else 2):
-                raise ValueError(f"{name}: must be a whole number >= "
-                                 f"{0 if name == 'train_directions' else 2}, got {v!r}.")
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"{name}: must be a whole number >= {lo}, got {v!r}.")
         if self.train_directions > 256:
             raise ValueError(f"train_directions: at most 256 (each is a ground-truth render), got "
                              f"{self.train_directions!r}.")

@@ -391,7 +391,8 @@ def _gl(t) -> GLNeeds:
                    game_options={"thickness": "map"} if o["thickness"] != "map" else {})
 
 
-def _t_max_prior(prior) -> float:
+def t_max_prior(prior) -> float:
+    """The scene-scaled default of a ``t_max`` option: the prior's thickness scale, mm."""
     return float(prior.thickness_scale)
 
 
@@ -411,7 +412,7 @@ TRANSMISSION = register(TermKind(
     options=(
         Option("profile", "ramp", "str", choices=TRANSMISSION_PROFILES, help="T(t) form"),
         Option("ramp_size", 8, "int", lo=1, hi=256, help="ramp texels"),
-        Option("t_max", T_MAX_DEFAULT, "float", lo=1e-3, hi=1e5, prior=_t_max_prior,
+        Option("t_max", T_MAX_DEFAULT, "float", lo=1e-3, hi=1e5, prior=t_max_prior,
                help="thickness the ramp spans, mm"),
         Option("monotone", True, "bool", help="ramp non-increasing in t"),
         Option("fresnel", False, "bool", help="entry and exit Fresnel transmittance"),

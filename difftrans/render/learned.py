@@ -58,7 +58,7 @@ import numpy as np
 
 from . import shadowmap
 from .constraints import Positive, Real
-from .depthmap import T_MAX_DEFAULT
+from .depthmap import T_MAX_DEFAULT, t_max_prior
 from .diffuse import BIAS_OPTION, albedo_guess, shadows_option
 from .model import SHADOW_BIAS, Prior, screen_visibility
 from .numerics import dot, safe_div
@@ -191,16 +191,14 @@ def learned_term(width: int = 16, depth: int = 2, n_blur: int = 4, blur_mm: floa
         Param((3,), Positive(floor=1e-3), "mm", "falloff length l of the light through the depth-map "
                                                  "thickness: Q_T = E exp(-t / l)"))
 
-    def prepare(p, buffers):
-        # the widths are options, not parameters: the blurs never carry a tangent
-        return [prepare_blur(GaussTSD(None, jnp.full(3, s, jnp.float32), None), "gauss", buffers.uv,
-                             stretch=stretch, edge=edge, levels=levels) for s in sigmas]
-
     def light_maps(buffers, light):
-        """[K, N, N, 3] the light's blurred light maps (no parameter: cached per fit)."""
+        """[K, N, N, 3] the light's blurred light maps: the widths are options, not parameters,
+        so this is the term's per-light cache (computed once per fit)."""
         uv = buffers.uv
         irr = texel_irradiance(uv, light, shadows, bias)
-        return jnp.stack([blur_texture(irr, uv, a, edge) for a in prepare(None, buffers)])
+        preps = [prepare_blur(GaussTSD(None, jnp.full(3, s, jnp.float32), None), "gauss", uv,
+                              stretch=stretch, edge=edge, levels=levels) for s in sigmas]
+        return jnp.stack([blur_texture(irr, uv, a, edge) for a in preps])
 
     def render(p, buffers, light, sh, aux=None):
         maps = list(term.cached(light, buffers))
@@ -365,10 +363,6 @@ def _gl(t) -> GLNeeds:
     return GLNeeds(depth_map=True, shadow_ties=o["shadows"], texture_space=True, component_maps=True)
 
 
-def _t_max_prior(prior) -> float:
-    return float(prior.thickness_scale)
-
-
 def _blur_prior(prior) -> float:
     """Half the widest channel's Burley d, mm (the ladder then spans ~d/2 … 4d for 4 widths)."""
     return float(np.clip(0.5 * np.max(prior.burley_d), 0.01, 100.0))
@@ -385,7 +379,7 @@ LEARNED = register(TermKind(
         Option("n_blur", 4, "int", lo=1, hi=6, help="texture-space blur widths (blur_mm x 2^k)"),
         Option("blur_mm", 0.5, "float", lo=0.01, hi=100.0, prior=_blur_prior,
                help="the narrowest blur's sigma, mm"),
-        Option("t_max", T_MAX_DEFAULT, "float", lo=1e-3, hi=1e5, prior=_t_max_prior,
+        Option("t_max", T_MAX_DEFAULT, "float", lo=1e-3, hi=1e5, prior=t_max_prior,
                help="thickness the thickness feature spans, mm"),
         Option("smooth_decay", 1e-3, "float", lo=0.0, hi=1e8, help="weight decay on the network's weights"),
         Option("stretch", True, "bool", help="correct the blur width for UV stretch"),

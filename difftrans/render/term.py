@@ -283,9 +283,8 @@ class Term:
     def cached(self, light, buffers):
         """This term's per-light cache for ``light`` (:attr:`light_cache`): the stored one, or
         computed now."""
-        c = getattr(light, "cached", None)
-        if c is not None and self.cache_key in c:
-            return c[self.cache_key]
+        if light.cached is not None and self.cache_key in light.cached:
+            return light.cached[self.cache_key]
         return self.light_cache(buffers, light)
 
     @property

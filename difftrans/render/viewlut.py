@@ -81,7 +81,7 @@ import numpy as np
 from . import shadowmap
 from .buffers import Buffers, LightInput, LightMap, Screen
 from .constraints import MonotoneIncreasing, Positive
-from .depthmap import T_MAX_DEFAULT
+from .depthmap import T_MAX_DEFAULT, t_max_prior
 from .diffuse import BIAS_OPTION, shadows_option, wrap_function, wrap_term
 from .lights import DIRECTIONAL, LightArrays
 from .model import SHADOW_BIAS, Prior, front_visibility
@@ -523,10 +523,6 @@ def _engine(t, p):
     return {"subsurface_lut": lut}, missing
 
 
-def _t_max_prior(prior) -> float:
-    return float(prior.thickness_scale)
-
-
 _WEIGHT = {"lo": 0.0, "hi": 1e8}
 
 VLUT = register(TermKind(
@@ -538,7 +534,7 @@ VLUT = register(TermKind(
         Option("table_size", (16, 8), "int_pair", lo=2, hi=64, help="texels over (n·l, v·l)"),
         Option("slices", 0, "int", lo=0, hi=16,
                help="thickness slices over [0, t_max] from the depth map (0: none; >= 2)"),
-        Option("t_max", T_MAX_DEFAULT, "float", lo=1e-3, hi=1e5, prior=_t_max_prior,
+        Option("t_max", T_MAX_DEFAULT, "float", lo=1e-3, hi=1e5, prior=t_max_prior,
                help="thickness the slices span, mm"),
         Option("vl_form", "grid", "str", choices=VL_FORMS,
                help="free table, or a Bernstein polynomial in v·l per n·l texel"),

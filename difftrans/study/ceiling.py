@@ -438,9 +438,10 @@ class TreesConfig:
 TREES_EPS = 1e-3
 
 
-def _tree_rows(feats: Features, idx, weight, targets=None):
-    """(x [N, F], E [N, 3], y [N, 3] or None, pixel index): the weighted pixels of lights ``idx``."""
-    x = feats.inputs()[list(idx)]
+def _tree_rows(feats: Features, inputs, idx, weight, targets=None):
+    """(x [N, F], E [N, 3], y [N, 3] or None, pixel index): the weighted pixels of lights ``idx``
+    (``inputs``: ``feats.inputs()``, computed once by the caller)."""
+    x = inputs[list(idx)]
     e = np.maximum(feats.bases[list(idx)][..., 0, :], 1e-12)
     w = np.broadcast_to(np.asarray(weight, np.float32), x.shape[:3])
     sel = np.flatnonzero(w.reshape(-1) > 0)
@@ -464,10 +465,10 @@ def _fit_trees(x, y, cfg: TreesConfig, n_iter: int | None = None) -> list:
         random_state=cfg.seed).fit(x[sel], y[sel, c]) for c in range(3)]
 
 
-def _tree_images(models, feats: Features, idx, weight, every: int | None = None):
+def _tree_images(models, feats: Features, inputs, idx, weight, every: int | None = None):
     """[len(idx), H, W, 3] the trees' images; with ``every``: [S, len(idx), H, W, 3] after every
     ``every``-th tree (one staged pass per channel)."""
-    x, e, _, sel = _tree_rows(feats, idx, weight)
+    x, e, _, sel = _tree_rows(feats, inputs, idx, weight)
     shape = (len(idx),) + feats.bases.shape[1:3] + (3,)
     if every is None:
         g = np.stack([m.predict(x) for m in models], -1)[None] if sel.size else np.zeros((1, 0, 3))
@@ -503,26 +504,28 @@ def trees_cross_validated_images(train_feats: Features, train_names, targets: np
     out = np.zeros(score_feats.bases.shape[:3] + (3,), np.float32)
     t0 = time.perf_counter()
     targets = np.asarray(targets, np.float32)
+    x_train = train_feats.inputs()
+    x_score = x_train if score_feats is train_feats else score_feats.inputs()
     for train, held in folds:
         idx = [train_names.index(n) for n in train]
         n_iter = cfg.max_iter
         if cfg.inner and len(idx) >= 3:
             val = idx[1::3]
             fit_idx = [i for i in idx if i not in val]
-            x, _, y, _ = _tree_rows(train_feats, fit_idx, weight, targets[fit_idx])
+            x, _, y, _ = _tree_rows(train_feats, x_train, fit_idx, weight, targets[fit_idx])
             models = _fit_trees(x, y, cfg)
             w = np.broadcast_to(np.asarray(weight, np.float32), (len(val),) + targets.shape[1:3])[..., None]
             want = np.asarray(encode(targets[val], "log", exposure))
             every = min(10, cfg.max_iter)
-            staged = _tree_images(models, train_feats, val, weight, every)  # [S, V, H, W, 3]
+            staged = _tree_images(models, train_feats, x_train, val, weight, every)  # [S, V, H, W, 3]
             errs = [float(np.sum(w * (np.asarray(encode(img, "log", exposure)) - want) ** 2))
                     for img in staged]
             n_iter = every * (int(np.argmin(errs)) + 1)
-        x, _, y, _ = _tree_rows(train_feats, idx, weight, targets[idx])
+        x, _, y, _ = _tree_rows(train_feats, x_train, idx, weight, targets[idx])
         models = _fit_trees(x, y, cfg, n_iter)
         if chosen is not None:
             chosen.append(n_iter)
         sidx = [score_names.index(n) for n in held]
-        out[sidx] = _tree_images(models, score_feats, sidx, weight if score_feats is train_feats
+        out[sidx] = _tree_images(models, score_feats, x_score, sidx, weight if score_feats is train_feats
                                  else np.ones(score_feats.mask.shape, np.float32))
     return out, time.perf_counter() - t0

@@ -252,7 +252,7 @@ def claim(p: dict) -> list[dict]:
             s_feats, list(sd.scorer.lights), rcfg, stacked)
         label = "input ceiling (MLP" + (" + " + ", ".join(t.name for t in stacked) if stacked else "") + ")"
         rows.append({**base, "experiment": "input_ceiling", "model": label,
-                     "family": "regressor", **score_row(scorer, scorer.score(imgs), lam.scores),
+                     "family": "regressor", "learner": "mlp", **score_row(scorer, scorer.score(imgs), lam.scores),
                      "n_features": int(f_feats.inputs().shape[-1]) + len(stacked),
                      "n_bases": int(f_feats.bases.shape[-2]) + len(stacked),
                      "stacked": "; ".join(t.name for t in stacked),
@@ -267,7 +267,8 @@ def claim(p: dict) -> list[dict]:
                 s_feats, list(sd.scorer.lights), tcfg)
             ceiling_seconds += tsecs
             rows.append({**base, "experiment": "input_ceiling", "model": "input ceiling (gradient-boosted trees)",
-                         "family": "regressor", **score_row(scorer, scorer.score(timgs), lam.scores),
+                         "family": "regressor", "learner": "trees",
+                         **score_row(scorer, scorer.score(timgs), lam.scores),
                          "n_features": int(f_feats.inputs().shape[-1]), "n_bases": 1, "stacked": "",
                          "features": "; ".join(f_feats.names[1] + f_feats.names[0]),
                          "ceiling_seconds": tsecs})

@@ -97,10 +97,13 @@ def claim_summary(table) -> list[dict]:
         k = cost.get((scene, best["model"]), {})
         ka = cost.get((scene, auto.get("auto_choice", "")), {})
         # the MLP's row is the input ceiling; the gradient-boosted trees' the best learned estimate
-        ics = ic[ic["case"] == case] if ic is not None else None
-        trees = ics["model"].astype(str).str.contains("trees") if ics is not None else None
-        icr = ics[~trees].iloc[0].to_dict() if ics is not None and (~trees).any() else {}
-        itr = ics[trees].iloc[0].to_dict() if ics is not None and trees.any() else {}
+        # (tables written before the trees have no ``learner`` column: their one row is the MLP's)
+        ics = ic[ic["case"] == case] if ic is not None else ic
+        icr = itr = {}
+        if ics is not None:
+            trees = ics["learner"].eq("trees").to_numpy() if "learner" in ics else np.zeros(len(ics), bool)
+            icr = ics[~trees].iloc[0].to_dict() if (~trees).any() else {}
+            itr = ics[trees].iloc[0].to_dict() if trees.any() else {}
         o = orc[orc["case"] == case] if orc is not None else None
         lo = float(best["look_lo"])
         s = {"case": case, "scene": scene, "material": best["material"], "kind": best["kind"],
