@@ -26,7 +26,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
+from fit_case import SCENE, case_configs
 
 
 def main():
@@ -46,23 +46,16 @@ def main():
     a = ap.parse_args()
 
     import difftrans
-    from difftrans.fit import FitConfig
     from difftrans.fit.fitting import refine_references, rescore
-    from difftrans.passes import PassOptions
     from difftrans.render.registry import MODELS, make_model
     from difftrans.study.cases import case_data, case_scene, fit_case_model
 
     names = a.model or ["lut"]
     if names == ["all"]:
         names = [m.name for m in MODELS.values() if m.scene_kind == "object"]
-    sc = case_scene(str(HERE / "scenes" / "skin_sphere_sun.toml"), a.material, a.res)
+    sc = case_scene(str(SCENE), a.material, a.res)
     passes = frozenset().union(*(make_model(n).passes for n in names + ["lambert"]))
-    cfg = FitConfig(spp=32, score_spp=2, adaptive=False, folds=4, steps=a.steps,
-                    passes=PassOptions(shadow_resolution=512, uv_resolution=64), pass_spp=16)
-    if a.optimizer:
-        cfg = replace(cfg, optimizer=a.optimizer)
-    score_cfg = replace(cfg, spp=1, score_spp=1024, adaptive=True, min_score_spp=64, target=0.02,
-                        pass_spp=None)
+    cfg, score_cfg = case_configs(steps=a.steps, **({"optimizer": a.optimizer} if a.optimizer else {}))
     fd, sd = case_data(sc, passes, cfg, score_cfg, a.fit_res)
     lam = fit_case_model(make_model("lambert", sd.prior), fd, sd, cfg.baseline(), "lambert")
     out = {"difftrans": str(Path(difftrans.__file__).parent), "optimizer": cfg.optimizer,

@@ -8,20 +8,17 @@ fit minimises) of each.
 
 import time
 from dataclasses import replace
-from pathlib import Path
 
-from difftrans.fit import FitConfig
+from fit_case import SCENE, case_configs
+
 from difftrans.fit.solve import loss_at, run_fit
-from difftrans.passes import PassOptions
 from difftrans.render.registry import make_model
 from difftrans.study.cases import case_data, case_scene
 
-HERE = Path(__file__).resolve().parent
-sc = case_scene(str(HERE / "scenes" / "skin_sphere_sun.toml"), None, 64)
+sc = case_scene(str(SCENE), None, 64)
 m = make_model("learned")
 passes = m.passes | make_model("lambert").passes
-cfg = FitConfig(spp=32, score_spp=2, adaptive=False, folds=4, passes=PassOptions(shadow_resolution=512, uv_resolution=64), pass_spp=16)
-score_cfg = replace(cfg, spp=1, score_spp=1024, adaptive=True, min_score_spp=64, target=0.02, pass_spp=None)
+cfg, score_cfg = case_configs()
 fd, sd = case_data(sc, passes, cfg, score_cfg, 32)
 m = make_model("learned", sd.prior)
 for f in (0, 2):

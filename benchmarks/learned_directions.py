@@ -24,7 +24,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
+from fit_case import SCENE, case_configs
 
 
 def main():
@@ -33,7 +33,7 @@ def main():
     ap.add_argument("--directions-spp", type=int, default=16)
     ap.add_argument("--model", action="append", default=None, help="repeat; default learned and lut")
     ap.add_argument("--option", action="append", default=[], help="learned option key=value (repeat)")
-    ap.add_argument("--scene", default=str(HERE / "scenes" / "skin_sphere_sun.toml"),
+    ap.add_argument("--scene", default=str(SCENE),
                     help="scene file (default: the skin sphere ring; benchmarks/scenes/blob_jade.toml "
                          "is the custom-medium mesh case)")
     ap.add_argument("--material", default=None, help="replace the scene's material by this preset")
@@ -44,9 +44,7 @@ def main():
     a = ap.parse_args()
 
     import difftrans
-    from difftrans.fit import FitConfig
     from difftrans.fit.fitting import refine_references, rescore
-    from difftrans.passes import PassOptions
     from difftrans.render.registry import make_model, parse_model_options
     from difftrans.study.cases import case_data, case_scene, fit_case_model
 
@@ -55,12 +53,7 @@ def main():
     opts = {"learned": parse_model_options("learned", given)} if given else {}
     sc = case_scene(a.scene, a.material, a.res)
     passes = frozenset().union(*(make_model(n).passes for n in names + ["lambert"]))
-    cfg = FitConfig(spp=32, score_spp=2, adaptive=False, folds=4,
-                    passes=PassOptions(shadow_resolution=512, uv_resolution=64), pass_spp=16)
-    if a.steps:
-        cfg = replace(cfg, steps=a.steps)
-    score_cfg = replace(cfg, spp=1, score_spp=1024, adaptive=True, min_score_spp=64, target=0.02,
-                        pass_spp=None)
+    cfg, score_cfg = case_configs(**({"steps": a.steps} if a.steps else {}))
     out = {"difftrans": str(Path(difftrans.__file__).parent), "scene": a.scene,
            "material": sc.material.name,
            "directions_spp": a.directions_spp, "steps": cfg.steps, "options": {k: v for k, v in opts.items()}, "runs": []}

@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
+from fit_case import SCENE, case_configs
 
 
 def main():
@@ -26,20 +25,15 @@ def main():
     ap.add_argument("--loss", default="lab")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    from difftrans.fit import FitConfig
     from difftrans.fit.fitting import refine_references, rescore
     from difftrans.fit.regularisation import choose_weights
-    from difftrans.passes import PassOptions
     from difftrans.render.registry import make_model
     from difftrans.study.cases import case_data, case_scene, fit_case_model
 
     factors = [float(x) for x in a.factors.split(",")]
-    sc = case_scene(str(HERE / "scenes" / "skin_sphere_sun.toml"), "skin1", 64)
+    sc = case_scene(str(SCENE), "skin1", 64)
     passes = make_model("lut").passes | make_model("lambert").passes
-    cfg = FitConfig(spp=32, score_spp=2, adaptive=False, folds=4, steps=200, loss=a.loss,
-                    passes=PassOptions(shadow_resolution=512, uv_resolution=64), pass_spp=16)
-    score_cfg = replace(cfg, spp=1, score_spp=1024, adaptive=True, min_score_spp=64, target=0.02,
-                        pass_spp=None)
+    cfg, score_cfg = case_configs(steps=200, loss=a.loss)
     fd, sd = case_data(sc, passes, cfg, score_cfg, 32)
     base = make_model("lut", sd.prior)
     grid = [{"smooth_nl": f * 0.003, "smooth_vl": f * 0.03} for f in factors]
