@@ -84,11 +84,26 @@ CONFIGS = {
     "tsd_tsm": Config("tsd_tsm"),
     "tsd_tsm_gaussians": Config("tsd_tsm", {"kernel": "gaussians", "n_gauss": 2, "edge": "normalize",
                                             "stretch": False, "mix": False, "shadows": False}),
-    # the learned network: defaults (4 blur widths, 2 hidden layers of 16, shadowed); one hidden
+    # the learned network: defaults (4 blur widths, 2 hidden layers of 32, shadowed); one hidden
     # layer of 4 over 2 widths, normalised edges, no stretch, unshadowed
     "learned": Config("learned"),
     "learned_small": Config("learned", {"width": 4, "depth": 1, "n_blur": 2, "edge": "normalize",
-                                        "stretch": False, "shadows": False}),
+                                        "stretch": False, "shadows": False, "relative": "log"}),
+    # marched single scattering: 8 samples, HG phase, Fresnel, refraction, clipped at the view
+    # thickness, on Lambert (shadowed); 2 straight isotropic samples, no clip, on an energy wrap
+    "marched": Config("marched"),
+    "marched_small": Config("marched", {"samples": 2, "clip": False, "phase": "isotropic",
+                                        "fresnel": False, "refract": False, "front": "wrap",
+                                        "wrap_variant": "energy", "shadows": False}),
+    # fitted painted maps: the defaults (16² maps, one layer, ramp, on wrap, shadowed: export);
+    # two layers of 3² maps over 4-texel ramps (every texel reached by the 8×8 gradient tests);
+    # the exponential profile with Fresnel and nearest depth taps on Lambert (export)
+    "painted": Config("painted", render=False),
+    "painted_layers": Config("painted", {"layers": 2, "map_size": 3, "ramp_size": 4,
+                                         "shadows": False}),
+    "painted_exp": Config("painted", {"profile": "exp", "fresnel": True, "filtering": "nearest",
+                                      "front": "lambert", "map_size": 4, "layers": 2},
+                          render=False),
 }
 
 #: the JAX model / gradient tests' configurations: label -> (model, options)

@@ -31,6 +31,8 @@ from . import (  # noqa: F401
     hdrp,
     learned,
     localthickness,
+    marched,
+    painted,
     preintegrated,
     ssss,
     transmittance,
@@ -200,6 +202,13 @@ def _front_parent(o: Mapping):
     return "wrap", {"variant": o["wrap_variant"], "shadows": o["shadows"]}
 
 
+def _painted_parent(o: Mapping):
+    """The depth-map trick with the painted term's profile and front (its maps ≡ 1)."""
+    keep = {k: o[k] for k in ("front", "shadows", "profile", "ramp_size", "t_max", "monotone",
+                              "fresnel", "bias", "filtering")}
+    return "depthmap", keep | ({"wrap_variant": o["wrap_variant"]} if o["front"] == "wrap" else {})
+
+
 _TSD_OPTIONS = ("kernel", "n_gauss", "mix", "stretch", "edge", "shadows", "bias", "levels")
 
 
@@ -283,6 +292,16 @@ MODELS: dict[str, ModelSpec] = {m.name: m for m in (
     ModelSpec("learned", "learned: a tiny per-pixel MLP over the passes weighting the sharp, "
               "texture-space blurred and transmitted light per channel", (Use("learned_mlp"),),
               cost=6, parent=_to("lambert", "shadows", "bias")),
+    # N depth-map fetches (and entry normals) per light and pixel: a marched depthmap; fitted,
+    # not chosen by ``auto``
+    ModelSpec("marched", "front diffuse + single scattering marched along the refracted view ray "
+              "(N depth-map samples, Henyey-Greenstein phase)", _fronted(Use("marched_ss")),
+              choices=(_FRONT_LAMBERT,), cost=3, parent=_front_parent),
+    # the depth-map fetch plus a few small atlas-map fetches per light and pixel; fitted, not
+    # chosen by ``auto``; maps ≡ 1 is the depth-map trick, its parent
+    ModelSpec("painted", "front diffuse + depth-map transmission modulated by fitted atlas maps "
+              "(density scaling the thickness, tint; one pair per layer)",
+              _fronted(Use("painted_maps")), choices=(_FRONT,), cost=3, parent=_painted_parent),
 )}
 
 MODEL_NAMES = tuple(MODELS)

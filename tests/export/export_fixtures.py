@@ -27,7 +27,7 @@ CONFIGS = EXPORT
 
 #: configurations also checked under a spot and a directional light (with specular)
 LIGHT_KIND_CONFIGS = ("lambert", "wrap_baked", "depthmap_exp_fresnel", "tsd", "preintegrated",
-                      "tsd_tsm")
+                      "tsd_tsm", "marched", "painted_layers")
 
 
 def scene_for(label: str, kind: str = "point") -> str:

@@ -51,6 +51,9 @@ EXPECTED_PASSES = {
     "tsd_tsm_gaussians": {"screen", "uv", "depth_map"},
     "learned": {"screen", "uv", "shadow_map", "depth_map", "curvature"},
     "learned_small": {"screen", "uv", "depth_map", "curvature"},
+    "marched": {"screen", "shadow_map", "depth_map", "view_thickness"},
+    "marched_small": {"screen", "depth_map"},
+    "painted_layers": {"screen", "depth_map"},
 }
 
 # scalars: albedo/wrap 3 each, ramps K×3, N Gaussians: N variances + N×3 weights
@@ -74,16 +77,20 @@ EXPECTED_N = {
     "filament": 3 + 3 + 1 + 1, "filament_map": 3 + 3 + 1 + 1,
     "twosided": 9,
     "tsd_tsm": 9 + 6, "tsd_tsm_gaussians": 3 + 2 + 6 + 6,
-    # learned: F = 6 + 3K features, W units, D layers, (K + 2)·3 outputs, the falloff [3]
-    "learned": 18 * 16 + 16 + 16 * 16 + 16 + 16 * 18 + 18 + 3,
-    "learned_small": 12 * 4 + 4 + 4 * 12 + 12 + 3,
+    # learned: F = 6 + 3K features, W units, D layers, (K + 3)·3 outputs, the falloff [3]
+    "learned": 18 * 32 + 32 + 32 * 32 + 32 + 32 * 21 + 21 + 3,
+    "learned_small": 12 * 4 + 4 + 4 * 15 + 15 + 3,
+    # marched: front albedo (+ wrap), sigma_t and albedo per channel (+ one g)
+    "marched": 3 + 3 + 3 + 1, "marched_small": 6 + 3 + 3,
+    # painted: wrap (6) + per layer a 4-texel ramp (12), a 3² density map (9) and tint map (27)
+    "painted_layers": 6 + 2 * (4 * 3 + 9 + 27),
 }
 
 
 def test_registry_names():
     assert MODEL_NAMES == ("lambert", "wrap", "depthmap", "fog", "tsd", "combined", "preintegrated",
                            "lut", "transmittance", "localthickness", "ssss", "filament",
-                           "twosided", "tsd_tsm", "learned")
+                           "twosided", "tsd_tsm", "learned", "marched", "painted")
     assert set(EXPECTED_PASSES) == set(F.CONFIGS) == set(EXPECTED_N)
     assert {F.CONFIGS[c][0] for c in F.CONFIGS} == set(MODEL_NAMES)
 
