@@ -40,6 +40,8 @@ def main():
     ap.add_argument("--res", type=int, default=64)
     ap.add_argument("--fit-res", type=int, default=32)
     ap.add_argument("--steps", type=int, default=None, help="the fits' step cap (default: the library's)")
+    ap.add_argument("--optimizer", default=None, help="the fits' optimiser (default: the library's)")
+    ap.add_argument("--lr", type=float, default=None, help="Adam's learning rate (default: the library's)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
 
@@ -53,10 +55,12 @@ def main():
     opts = {"learned": parse_model_options("learned", given)} if given else {}
     sc = case_scene(a.scene, a.material, a.res)
     passes = frozenset().union(*(make_model(n).passes for n in names + ["lambert"]))
-    cfg, score_cfg = case_configs(**({"steps": a.steps} if a.steps else {}))
+    fit = {k: v for k, v in (("steps", a.steps), ("optimizer", a.optimizer), ("lr", a.lr)) if v}
+    cfg, score_cfg = case_configs(**fit)
     out = {"difftrans": str(Path(difftrans.__file__).parent), "scene": a.scene,
            "material": sc.material.name,
-           "directions_spp": a.directions_spp, "steps": cfg.steps, "options": {k: v for k, v in opts.items()}, "runs": []}
+           "directions_spp": a.directions_spp, "steps": cfg.steps,
+           "optimizer": cfg.optimizer, "lr": cfg.lr, "options": {k: v for k, v in opts.items()}, "runs": []}
     lam, sd, refined = None, None, False
     for n in a.directions:
         c = replace(cfg, train_directions=n, train_directions_spp=a.directions_spp)

@@ -19,15 +19,22 @@ with it and is zero where no light arrives):
   one light map per width as :mod:`~difftrans.render.tsd_tsm`'s components), looked up bilinearly;
 * Q_T = E·exp(−t/ℓ_c) — the light through the object along the light's depth map, t the
   depth-map thickness (mm) and ℓ a fitted falloff length per channel;
+* Q_E = E — the light's irradiance itself, neither cosine-weighted nor shadowed: with it the
+  network can light what no other quantity reaches (beyond the terminator, wider than the
+  widest blur), as a view-dependent LUT over (n·l, v·l) does; its share is a function of every
+  feature, so it is wrap lighting, transmission and a profile in one;
 
 and the **features** f (F = 6 + 3K, each in a bounded range, so no input statistics are needed):
 n·l, v·l, n·v (cosines, v towards the camera, l towards the light), V (shadow-map visibility, 1
 with ``shadows`` off), min(t/t_max, 1), clip(κ·t_max/2, −2, 2) (mean curvature κ in 1/mm times
 half the thickness span: the object's radius for the default span), and B_k,c / E_c for every
-width and channel (the blurred light relative to the light's own irradiance, 0 where E = 0).
+width and channel (the blurred light relative to the light's own irradiance, 0 where E = 0;
+``relative = log``: ln(10⁻³ + B/E)/3 instead, which spreads the dim texels a ratio crowds at 0 —
+measured no better on the skin sphere ring, benchmarks/NOTES.md).
 
-The network: ``depth`` hidden layers of ``width`` tanh units (``depth`` = 2, ``width`` = 16:
-Leonard et al.'s shader size), a linear output of (K + 2)·3 values; the softplus makes every
+The network: ``depth`` hidden layers of ``width`` tanh units (``depth`` = 2, ``width`` = 32: the
+outside prototype's size; 16, Leonard et al.'s shader size, scored 0.80 against 0.84 held out on
+the skin sphere ring, benchmarks/NOTES.md), a linear output of (K + 3)·3 values; the softplus makes every
 share non-negative. Parameters: weights and biases per layer (unconstrained) and ℓ [3] mm. Its
 penalty is weight decay on the weights (not the biases), ``smooth_decay`` · mean(w²) — as a
 residual vector √(λ/n)·w, the regulariser the fitter's cross-validation of penalty weights
@@ -35,12 +42,13 @@ residual vector √(λ/n)·w, the regulariser the fitter's cross-validation of p
 
 Start: a deterministic random network (seed 0; hidden weights N(0, 1/fan_in), output weights
 ×0.1) whose output biases give albedo/2 of the sharp light, albedo/2K of each blurred one and
-2 % of the transmitted one. Nested from Lambert (:data:`NEST_OFF`): the output weights 0, the
-sharp share's bias softplus⁻¹(albedo), every other share's bias −16 (softplus(−16) ≈ 1.1·10⁻⁷:
-the image is Lambert's to about 10⁻⁶ of its peak, float32's own precision).
+2 % of the transmitted light and of the irradiance. Nested from Lambert (:data:`NEST_OFF`): the
+output weights 0, the sharp share's bias softplus⁻¹(albedo), every other share's bias −16
+(softplus(−16) ≈ 1.1·10⁻⁷: the image is Lambert's to about 10⁻⁶ of its peak, float32's own
+precision).
 
 Export: the weights as shader constants; the screen function evaluates the network per light
-(about F·W + (D − 1)·W² + W·(K + 2)·3 multiply-adds) after the atlas passes of texture-space
+(about F·W + (D − 1)·W² + W·(K + 3)·3 multiply-adds) after the atlas passes of texture-space
 diffusion made one light map per width (``dt_tsd_comp<k>``). No engine's material model
 evaluates a network: engine blocks say it needs the custom shader.
 
@@ -86,8 +94,8 @@ class LearnedMLP(NamedTuple):
     b_in: jax.Array  # [W]
     w_hid: jax.Array  # [D − 1, W, W] further hidden layers
     b_hid: jax.Array  # [D − 1, W]
-    w_out: jax.Array  # [W, (K + 2)·3] output layer
-    b_out: jax.Array  # [(K + 2)·3]
+    w_out: jax.Array  # [W, (K + 3)·3] output layer
+    b_out: jax.Array  # [(K + 3)·3]
     falloff: jax.Array  # [3] ℓ, mm
 
 
@@ -96,8 +104,9 @@ def n_features(n_blur: int) -> int:
 
 
 def n_quantities(n_blur: int) -> int:
-    """Light quantities: the sharp one, one per blur width, the transmitted one."""
-    return n_blur + 2
+    """Light quantities: the sharp one, one per blur width, the transmitted one, the light's own
+    irradiance."""
+    return n_blur + 3
 
 
 def _softplus_inv(y):
@@ -106,7 +115,7 @@ def _softplus_inv(y):
 
 
 def light_quantities(p, buffers, light, sh, maps, *, shadows: bool, bias: float):
-    """([Hk, Wk, K + 2, 3] the light quantities Q, [Hk, Wk, 1] V, [Hk, Wk] t) of one light from
+    """([Hk, Wk, K + 3, 3] the light quantities Q, [Hk, Wk, 1] V, [Hk, Wk] t) of one light from
     its blurred light maps ``maps`` (K × [N, N, 3])."""
     s = buffers.screen
     n = buffers.uv.mask.shape[0]
@@ -116,10 +125,19 @@ def light_quantities(p, buffers, light, sh, maps, *, shadows: bool, bias: float)
     blurred = [bilinear(m, texel, mode="clamp") for m in maps]
     t = shadowmap.depth_thickness(light.depth_map, s.position, bias)
     through = sh.irradiance * jnp.exp(-t[..., None] / p.falloff)
-    return jnp.stack([sharp, *blurred, through], axis=-2), vis, t
+    return jnp.stack([sharp, *blurred, through, sh.irradiance], axis=-2), vis, t
 
 
-def features(buffers, sh, q, vis, t, *, t_max: float):
+#: the relative blurred light's encodings: ``ratio`` B/E, ``log`` ln(LOG_FLOOR + B/E) / LOG_SCALE
+RELATIVE = ("ratio", "log")
+#: the floor of the log encoding (B/E below it reads as "no light"): a back-lit texel's blurred
+#: light is 10⁻³–10⁻² of the light's irradiance, so the log spreads what the ratio crowds at 0
+LOG_FLOOR = 1e-3
+#: the log encoding's divisor: ln(LOG_FLOOR) / LOG_SCALE ≈ −2.3, so it spans about [−2.3, 0.1]
+LOG_SCALE = 3.0
+
+
+def features(buffers, sh, q, vis, t, *, t_max: float, relative: str = "ratio"):
     """[Hk, Wk, F] the network's inputs (see the module docstring for their order and ranges)."""
     s = buffers.screen
     nl = sh.n_dot_l[..., 0]
@@ -129,13 +147,15 @@ def features(buffers, sh, q, vis, t, *, t_max: float):
     curv = s.curvature if s.curvature is not None else jnp.zeros_like(nl)
     curv = jnp.clip(curv * (0.5 * t_max), -2.0, 2.0)
     # B/E: 0 where the light's irradiance is 0 (no light: the shares multiply a zero anyway)
-    rel = safe_div(q[..., 1:-1, :], sh.irradiance[..., None, :], 1e-30)
+    rel = safe_div(q[..., 1:-2, :], sh.irradiance[..., None, :], 1e-30)
+    if relative == "log":  # an option, not a traced value
+        rel = jnp.log(LOG_FLOOR + rel) / LOG_SCALE
     rel = rel.reshape(rel.shape[:-2] + (-1,))  # [Hk, Wk, 3K]: width-major, then channel
     return jnp.concatenate([jnp.stack([nl, vl, nv, vis[..., 0], thick, curv], -1), rel], -1)
 
 
 def network(p, f):
-    """z [..., (K + 2)·3] of features f [..., F]: tanh hidden layers, a linear output."""
+    """z [..., (K + 3)·3] of features f [..., F]: tanh hidden layers, a linear output."""
     h = jnp.tanh(f @ p.w_in + p.b_in)
     for i in range(p.w_hid.shape[0]):
         h = jnp.tanh(h @ p.w_hid[i] + p.b_hid[i])
@@ -154,8 +174,9 @@ def _start(width: int, depth: int, n_in: int, n_out: int, key=None):
             w_out.astype(jnp.float32))
 
 
-def learned_term(width: int = 16, depth: int = 2, n_blur: int = 4, blur_mm: float = 0.5,
-                 t_max: float | None = None, smooth_decay: float = 1e-3, stretch: bool = True,
+def learned_term(width: int = 32, depth: int = 2, n_blur: int = 4, blur_mm: float = 0.5,
+                 t_max: float | None = None, smooth_decay: float = 1e-3, relative: str = "ratio",
+                 stretch: bool = True,
                  edge: str = "dilate", levels: int = 3, shadows: bool = True,
                  bias: float = SHADOW_BIAS, name: str = "learned_mlp") -> Term:
     """The learned shading network term (see the module docstring).
@@ -166,12 +187,15 @@ def learned_term(width: int = 16, depth: int = 2, n_blur: int = 4, blur_mm: floa
         t_max: the thickness the thickness feature spans, mm (None: the depth map's default; the
             model factory sets the scene's scale).
         smooth_decay: the weight decay (0: off).
+        relative: the blurred light's encoding as a feature (:data:`RELATIVE`).
         stretch, edge, levels: texture-space diffusion's blur options (:mod:`.tsd`).
         shadows: shadow-map visibility (of the sharp light, the texel irradiance and a feature).
         bias: shadow- and depth-map bias, mm.
     """
     if edge not in EDGES:
         raise ValueError(f"edge: use one of {EDGES}, got {edge!r}.")
+    if relative not in RELATIVE:
+        raise ValueError(f"relative: use one of {RELATIVE}, got {relative!r}.")
     if stretch and levels < 2:
         raise ValueError(f"levels: the stretch correction needs >= 2 density levels, got {levels}.")
     width, depth, n_blur = int(width), int(depth), int(n_blur)
@@ -186,7 +210,7 @@ def learned_term(width: int = 16, depth: int = 2, n_blur: int = 4, blur_mm: floa
         real((depth - 1, width, width), "further hidden layers' weights [layer, in, out]"),
         real((depth - 1, width), "further hidden layers' biases"),
         real((width, n_out), "output weights [unit, share]: shares ordered (sharp, blur 1..K, "
-                             "through) x (r, g, b)"),
+                             "through, irradiance) x (r, g, b)"),
         real((n_out,), "output biases; share = softplus(output)"),
         Param((3,), Positive(floor=1e-3), "mm", "falloff length l of the light through the depth-map "
                                                  "thickness: Q_T = E exp(-t / l)"))
@@ -203,7 +227,7 @@ def learned_term(width: int = 16, depth: int = 2, n_blur: int = 4, blur_mm: floa
     def render(p, buffers, light, sh, aux=None):
         maps = list(term.cached(light, buffers))
         q, vis, t = light_quantities(p, buffers, light, sh, maps, shadows=shadows, bias=bias)
-        f = features(buffers, sh, q, vis, t, t_max=t_max)
+        f = features(buffers, sh, q, vis, t, t_max=t_max, relative=relative)
         share = jax.nn.softplus(network(p, f)).reshape(q.shape)
         return sh.mask * jnp.sum(share * q, axis=-2) / jnp.pi
 
@@ -211,7 +235,7 @@ def learned_term(width: int = 16, depth: int = 2, n_blur: int = 4, blur_mm: floa
         albedo = np.asarray(albedo_guess(prior), np.float64)
         b_out = np.stack([_softplus_inv(0.5 * albedo)]
                          + [_softplus_inv(0.5 * albedo / n_blur)] * n_blur
-                         + [_softplus_inv(0.02 * albedo)]).reshape(-1)
+                         + [_softplus_inv(0.02 * albedo)] * 2).reshape(-1)
         falloff = np.maximum(4.0 * np.asarray(prior.burley_d, np.float64), 0.01)
         return LearnedMLP(*_start(width, depth, n_in, n_out), jnp.asarray(b_out, jnp.float32),
                           jnp.asarray(falloff, jnp.float32))
@@ -223,7 +247,8 @@ def learned_term(width: int = 16, depth: int = 2, n_blur: int = 4, blur_mm: floa
             return w * jnp.sqrt(smooth_decay / w.size)
 
     options = {"width": width, "depth": depth, "n_blur": n_blur, "blur_mm": float(blur_mm),
-               "t_max": t_max, "smooth_decay": float(smooth_decay), "stretch": bool(stretch),
+               "t_max": t_max, "smooth_decay": float(smooth_decay),
+               "relative": relative, "stretch": bool(stretch),
                "edge": edge, "levels": int(levels), "shadows": bool(shadows), "bias": float(bias),
                # the atlas passes' kernel (:func:`~difftrans.render.separable.blur_kernel`)
                "kernel": "ladder"}
@@ -273,6 +298,7 @@ $f3 dt_term_${T}(DtSurface s, DtLight L, DtIncident inc) {
     $f3 q[${NQ}];
     q[0] = e * (max(nl, 0.0) * vis);
 ${blurs}    q[${LAST}] = e * exp(-$v3(t) / ${FALLOFF});
+    q[${LAST} + 1] = e;
     float f[${NF}];
     f[0] = nl;
     f[1] = dot(s.view, inc.wi);
@@ -331,14 +357,16 @@ def _shader(b, t, p):
     code = [shader_passes(b, t, p)]
     code.append(component_pass(b, K, "read by the learned network as one of its light quantities"))
     blurs = "".join(f"    q[{k + 1}] = dt_tsd_comp{k}_sample(s.uv).rgb;\n" for k in range(K))
-    rel = "".join(b.r("    f[${i}] = abs(e.${c}) > 1e-30 ? q[${k}].${c} / e.${c} : 0.0;\n",
+    enc = ("log(${F} + (abs(e.${c}) > 1e-30 ? q[${k}].${c} / e.${c} : 0.0)) / ${S}"
+           if o["relative"] == "log" else "abs(e.${c}) > 1e-30 ? q[${k}].${c} / e.${c} : 0.0")
+    rel = "".join(b.r("    f[${i}] = " + enc + ";\n", F=repr(LOG_FLOOR), S=repr(LOG_SCALE),
                       i=str(len(FEATURES) + 3 * k + j), k=str(k + 1), c="xyz"[j])
                   for k in range(K) for j in range(3))
     hidden = b.r(HIDDEN, W=str(o["width"]), D1=str(o["depth"] - 1), P=P, T=T) if o["depth"] > 1 else ""
     code += arrays
-    code.append(b.r(TERM, T=T, P=P, vis=vis, B=b.upper(T, "bias"), NQ=str(K + 2), LAST=str(K + 1),
+    code.append(b.r(TERM, T=T, P=P, vis=vis, B=b.upper(T, "bias"), NQ=str(K + 3), LAST=str(K + 1),
                     FALLOFF=b.upper(T, "falloff"), NF=str(n_features(K)), TMAX=b.upper(T, "t_max"),
-                    W=str(o["width"]), NO=str(3 * (K + 2)), blurs=blurs, rel=rel, hidden=hidden))
+                    W=str(o["width"]), NO=str(3 * (K + 3)), blurs=blurs, rel=rel, hidden=hidden))
     b.code.append("\n".join(code))
 
 
@@ -348,7 +376,7 @@ def _engine(t, p):
     eng = {"learned_network": {
         "inputs": list(FEATURES) + [f"blur{k}_{c}_over_E" for k in range(o["n_blur"]) for c in "rgb"],
         "hidden": [o["width"]] * o["depth"], "activation": "tanh",
-        "outputs": "softplus shares of (sharp, blur 1..K, through) x (r, g, b)",
+        "outputs": "softplus shares of (sharp, blur 1..K, through, irradiance) x (r, g, b)",
         "blur_sigma_mm": [float(x) for x in blur_sigmas(o["blur_mm"], o["n_blur"])],
         "parameters": n,
         "engines": "needs the exported custom shader (dt_term_" + t.name + "): no engine's "
@@ -374,7 +402,7 @@ LEARNED = register(TermKind(
             "blurred irradiance) weighting each light quantity per channel",
     source="Vicini et al. 2019; Leonard et al. 2021 (shader-sized networks); this project",
     options=(
-        Option("width", 16, "int", lo=1, hi=64, help="hidden units per layer"),
+        Option("width", 32, "int", lo=1, hi=64, help="hidden units per layer"),
         Option("depth", 2, "int", lo=1, hi=4, help="hidden layers"),
         Option("n_blur", 4, "int", lo=1, hi=6, help="texture-space blur widths (blur_mm x 2^k)"),
         Option("blur_mm", 0.5, "float", lo=0.01, hi=100.0, prior=_blur_prior,
@@ -382,6 +410,8 @@ LEARNED = register(TermKind(
         Option("t_max", T_MAX_DEFAULT, "float", lo=1e-3, hi=1e5, prior=t_max_prior,
                help="thickness the thickness feature spans, mm"),
         Option("smooth_decay", 1e-3, "float", lo=0.0, hi=1e8, help="weight decay on the network's weights"),
+        Option("relative", "ratio", "str", choices=RELATIVE,
+               help="the blurred light's encoding as an input: B/E, or ln(1e-3 + B/E) / 3"),
         Option("stretch", True, "bool", help="correct the blur width for UV stretch"),
         Option("edge", "dilate", "str", choices=EDGES, help="chart edges of the blur"),
         Option("levels", 3, "int", lo=1, hi=8, help="texel-density levels of the stretch correction"),

@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 __all__ = ["case_scene", "study_lights", "families", "Family", "case_data", "fit_case_model",
-           "oracle_fit", "sub_scorer", "scene_resolution"]
+           "heldout_images", "oracle_fit", "sub_scorer", "scene_resolution"]
 
 
 def scene_resolution(preset_res, short: int) -> tuple[int, int]:
@@ -142,7 +142,10 @@ def case_data(sc, passes, fit_cfg, score_cfg, fit_res: int):
     return replace(fit, prior=score.prior), score
 
 
-def _images_at(model, fold_params, folds, sd) -> np.ndarray:
+def heldout_images(model, fold_params, folds, sd) -> np.ndarray:
+    """[lights, H, W, 3] the score view's images of ``sd``'s scored lights, each rendered with the
+    parameters of the fold (``folds``' (train, held) pairs, ``fold_params`` in order) that held
+    it out."""
     from ..fit.fitting import render_named
 
     imgs = np.zeros(sd.scorer.r1.shape, np.float32)
@@ -162,7 +165,7 @@ def fit_case_model(model, fd, sd, cfg, desc: str):
     f = fit_model(model, fd, cfg, desc=desc, final=False, score=fd is sd)
     if fd is sd:
         return f
-    imgs = _images_at(model, f.fold_params, fd.folds, sd)
+    imgs = heldout_images(model, f.fold_params, fd.folds, sd)
     return replace(f, heldout_images=imgs, scores=sd.scorer.score(imgs),
                    forward_ms=forward_ms(model, f.fold_params[0], sd.inputs))
 

@@ -72,7 +72,7 @@ def test_a_blurred_share_is_texture_space_diffusion(k):
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6 * want.max())
 
 
-def test_the_sharp_share_is_lambert_and_the_through_share_follows_the_depth_map():
+def test_the_sharp_share_is_lambert_the_through_share_follows_the_depth_map_and_the_last_is_e():
     from difftrans.render import shadowmap
     from difftrans.render.lights import incident
 
@@ -94,6 +94,14 @@ def test_the_sharp_share_is_lambert_and_the_through_share_follows_the_depth_map(
         _, e, _ = incident(lt.light, s.position)
         t = np.asarray(shadowmap.depth_thickness(lt.depth_map, s.position, term.options["bias"]), np.float64)
         ref = np.asarray(s.mask)[..., None] * np.asarray(e) * np.exp(-t[..., None] / ell) / np.pi
+        np.testing.assert_allclose(got[i], ref, rtol=1e-4, atol=1e-6 * ref.max())
+    # the irradiance share: E/π everywhere on the object, neither cosine-weighted nor shadowed
+    p = _only(term, term.options["n_blur"] + 2)
+    got = np.asarray(model.render_lights({term.name: p}, inputs.buffers, inputs.lights))
+    for i in range(got.shape[0]):
+        lt = jax.tree.map(lambda x, i=i: x[i], inputs.lights)
+        _, e, _ = incident(lt.light, s.position)
+        ref = np.asarray(s.mask)[..., None] * np.asarray(e) / np.pi
         np.testing.assert_allclose(got[i], ref, rtol=1e-4, atol=1e-6 * ref.max())
 
 
@@ -121,7 +129,36 @@ def test_weight_decay_is_the_mean_square_of_the_weights_only():
     assert learned.learned_term(smooth_decay=0.0).penalty is None
 
 
+def test_the_log_encoding_spreads_the_relative_blurred_light():
+    """``relative=log``: the blurred-light inputs are ln(1e-3 + B/E)/3 of the ratio inputs (what
+    the shader writes), every other input unchanged; a dark texel reads ≈ −2.3, not 0."""
+    rng = np.random.default_rng(2)
+    k, hw = 2, (3, 4)
+    e = jnp.asarray(rng.uniform(0.5, 2.0, hw + (3,)), jnp.float32)
+    blurred = rng.uniform(0.0, 1.5, hw + (k, 3)) * np.asarray(e)[..., None, :]
+    blurred[0, 0] = 0.0  # a texel no blurred light reaches
+    q = jnp.concatenate([jnp.zeros(hw + (1, 3)), jnp.asarray(blurred, jnp.float32),
+                         jnp.zeros(hw + (2, 3))], axis=-2)
+    _, _, inputs = _case()
+    s = inputs.buffers.screen  # the first 3 x 4 pixels' geometry
+    crop = jax.tree.map(lambda x: x[:3, :4] if getattr(x, "ndim", 0) >= 2 else x, inputs.buffers)
+    sh = type("Sh", (), {"n_dot_l": jnp.zeros(hw + (1,)), "wi": s.normal[:3, :4],
+                         "irradiance": e})()
+    vis, t = jnp.ones(hw + (1,)), jnp.ones(hw)
+    ratio = np.asarray(learned.features(crop, sh, q, vis, t, t_max=10.0), np.float64)
+    log = np.asarray(learned.features(crop, sh, q, vis, t, t_max=10.0, relative="log"), np.float64)
+    n0 = len(learned.FEATURES)
+    want = blurred / np.asarray(e, np.float64)[..., None, :]
+    np.testing.assert_allclose(ratio[..., n0:], want.reshape(hw + (-1,)), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(log[..., n0:], np.log(1e-3 + want.reshape(hw + (-1,))) / 3.0,
+                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(log[..., :n0], ratio[..., :n0])
+    assert log[0, 0, n0:].max() == pytest.approx(np.log(1e-3) / 3.0, rel=1e-5)
+
+
 def test_bad_options_are_refused_naming_the_field():
+    with pytest.raises(ValueError, match="relative"):
+        make_model("learned", relative="sqrt")
     with pytest.raises(ValueError, match="width"):
         make_model("learned", width=0)
     with pytest.raises(ValueError, match="edge"):
