@@ -51,7 +51,7 @@ from .term import Axis, GLNeeds, Option, Param, Term, TermKind, register
 
 __all__ = ["RampTransmission", "ExpTransmission", "BurleyTransmission", "transmission_term",
            "transmission_profile", "TRANSMISSION_PROFILES", "THICKNESS_SOURCES", "TRANSMISSION",
-           "T_MAX_DEFAULT"]
+           "T_MAX_DEFAULT", "profile_params"]
 
 TRANSMISSION_PROFILES = ("ramp", "exp", "burley")
 THICKNESS_SOURCES = ("map", "exact", "inside")
@@ -92,6 +92,13 @@ def _guess(prior: Prior, profile: str, ramp_size: int, t_max: float):
     sig = np.maximum(m.sigma_tr, 1e-3)
     # front-lit points have t ≈ 0 and already get the diffuse term, so T(0) starts small
     amp = np.clip(0.1 * m.reduced_albedo, 0.01, 0.9)
+    return profile_params(profile, amp, sig, ramp_size, t_max)
+
+
+def profile_params(profile: str, amp, sig, ramp_size: int, t_max: float):
+    """The ``profile``'s parameters for the curve T(t) = amp·exp(−sig·t) (amp, sig [3]; sig in
+    1/mm): the ramp sampled at its knots over [0, t_max] (floored at 1e-4), the exponential
+    itself, or Burley's shape with d = 1/sig (floored at 0.01 mm)."""
     if profile == "ramp":
         t = np.asarray(ramp_positions(ramp_size, 0.0, t_max))[:, None]
         return RampTransmission(jnp.asarray(np.maximum(amp * np.exp(-sig * t), 1e-4), jnp.float32))

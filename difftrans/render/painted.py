@@ -64,13 +64,13 @@ from .depthmap import (
     BurleyTransmission,
     ExpTransmission,
     RampTransmission,
+    profile_params,
     transmission_profile,
     transmission_term,
 )
 from .model import SHADOW_BIAS, Prior
 from .numerics import dot
 from .profiles import ENGINES, rounded
-from .ramps import ramp_positions
 from .sampling import bilinear, uv_to_texel
 from .specular import fresnel_transmittance
 from .tables import table_of
@@ -173,13 +173,7 @@ def _interior_guess(prior: Prior, profile: str, ramp_size: int, t_max: float):
     """A deeper, dimmer component: the exponential guess at ¼ of T(0) and half the extinction."""
     e = transmission_term("exp").init(prior)
     amp, sig = 0.25 * np.asarray(e.amplitude), 0.5 * np.asarray(e.sigma)
-    if profile == "ramp":
-        t = np.asarray(ramp_positions(ramp_size, 0.0, t_max))[:, None]
-        return RampTransmission(jnp.asarray(np.maximum(amp * np.exp(-sig * t), 1e-4), jnp.float32))
-    if profile == "exp":
-        return ExpTransmission(jnp.asarray(amp, jnp.float32), jnp.asarray(sig, jnp.float32))
-    return BurleyTransmission(jnp.asarray(amp, jnp.float32),
-                              jnp.asarray(np.maximum(1.0 / sig, 1e-2), jnp.float32))
+    return profile_params(profile, amp, sig, ramp_size, t_max)
 
 
 def _profile_params(profile: str, ramp_size: int, t_max: float, monotone: bool, what: str) -> dict:

@@ -258,30 +258,8 @@ def base():
     return F.random_case(31, h=H, w=W, kind="spot")
 
 
-@pytest.mark.parametrize("config", ["marched", "marched_small"])
-def test_jit_matches_eager(config, base):
-    buf, li = base
-    m = F.make(config)
-    p = F.params_of(config, seed=1)
-    b2, l2 = F.strip_passes(m, buf, li)
-    eager = m(p, b2, l2)
-    jitted = F.render(config, p, buf, li)
-    assert float(jnp.max(jnp.abs(eager))) > 0
-    scale = float(jnp.max(jnp.abs(jitted)))
-    np.testing.assert_allclose(np.asarray(eager), np.asarray(jitted), rtol=1e-4, atol=1e-6 * scale)
-
-
-def test_render_lights_matches_loop():
-    kinds = ("point", "spot", "directional") * 2
-    buf, lights = F.random_case(32, h=H, w=W, kind=kinds, n_lights=len(kinds))
-    m = F.make("marched")
-    p = F.params_of("marched", seed=2)
-    stack = jax.jit(m.render_lights)(p, buf, lights)
-    for i in range(len(kinds)):
-        one = F.render("marched", p, buf, F.light_index(lights, i))
-        np.testing.assert_allclose(np.asarray(stack[i]), np.asarray(one), rtol=1e-4,
-                                   atol=1e-6 * float(jnp.max(jnp.abs(one))))
-    assert float(jnp.max(jnp.abs(stack[0] - stack[1]))) > 1e-4
+# jit == eager (marched, marched_small) and a stack of lights == a loop (marched):
+# tests/render/test_model_grads.py's configuration lists
 
 
 @pytest.mark.parametrize("config", ["marched", "marched_small"])

@@ -67,7 +67,7 @@ def test_declared_passes_suffice(config, base):
 
 # one configuration per model (eager evaluation is slow to warm up; combined = tsd + depthmap)
 EAGER = ["lambert", "wrap_energy_shadow", "depthmap_burley_exact", "fog_ramp", "tsd_burley_none",
-         "preintegrated_grid"]
+         "preintegrated_grid", "marched", "marched_small"]
 
 
 @pytest.mark.parametrize("config", EAGER)
@@ -86,7 +86,7 @@ def test_jit_matches_eager(config, base):
 
 
 @pytest.mark.parametrize("config", ["lambert", "depthmap_exp_fresnel", "fog_ramp",
-                                    "tsd_gaussians_norm", "preintegrated"])
+                                    "tsd_gaussians_norm", "preintegrated", "marched"])
 def test_render_lights_matches_loop(config):
     # 6 lights: one vectorised batch of LIGHT_BATCH (4) and a remainder of 2
     kinds = ("point", "spot", "directional") * 2
