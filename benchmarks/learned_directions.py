@@ -47,11 +47,11 @@ def main():
 
     import difftrans
     from difftrans.fit.fitting import refine_references, rescore
-    from difftrans.render.registry import make_model, parse_model_options
+    from difftrans.render.registry import make_model, option_strings, parse_model_options
     from difftrans.study.cases import case_data, case_scene, fit_case_model
 
     names = a.model or ["learned", "lut"]
-    given = dict(kv.split("=", 1) for kv in a.option)
+    given = option_strings(a.option)
     opts = {"learned": parse_model_options("learned", given)} if given else {}
     sc = case_scene(a.scene, a.material, a.res)
     passes = frozenset().union(*(make_model(n).passes for n in names + ["lambert"]))

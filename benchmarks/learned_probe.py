@@ -26,15 +26,6 @@ import numpy as np
 from fit_case import SCENE, case_configs
 
 
-def _typed(v: str):
-    for typ in (int, float):
-        try:
-            return typ(v)
-        except ValueError:
-            pass
-    return v
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--variant", action="append", required=True,
@@ -47,7 +38,7 @@ def main():
 
     from difftrans.fit.fitting import refine_references, render_named, rescore
     from difftrans.fit.solve import run_fit
-    from difftrans.render.registry import make_model, parse_model_options
+    from difftrans.render.registry import make_model, option_strings, parse_model_options
     from difftrans.study.cases import case_data, case_scene, fit_case_model, heldout_images
 
     sc = case_scene(a.scene, None, 64)
@@ -76,7 +67,7 @@ def main():
           "lo": x.overall.low, "hi": x.overall.high, **per})
     for v in a.variant:
         name, opt, lr, steps, *kv = v.split(":")
-        given = {k: _typed(val) for k, val in (s.split("=", 1) for s in kv[0].split(","))} if kv and kv[0] else {}
+        given = option_strings(kv[0].split(",") if kv and kv[0] else [])
         fit_fields = {k[4:]: given.pop(k) for k in list(given) if k.startswith("cfg.")}
         model = make_model("learned", sd.prior, **parse_model_options("learned", given))
         c = replace(cfg, optimizer=opt, lr=float(lr), steps=int(steps), **fit_fields)

@@ -297,17 +297,12 @@ def study(out: OutOpt = "out/study",
 def _parse_options(items: list[str] | None, model: str | None = None) -> dict:
     """``key=value`` strings -> dict (values parsed as JSON when possible: 8, true, "x", [1,2]),
     validated against the model's declared options (types, ranges) when ``model`` is given."""
-    import json
+    from .render.registry import option_strings
 
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise ValueError(f"--option: expected key=value, got {item!r}.")
-        k, v = item.split("=", 1)
-        try:
-            out[k.strip()] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k.strip()] = v
+    try:
+        out = option_strings(items)
+    except ValueError as exc:
+        raise ValueError(f"--option: {exc}") from None
     if model is not None and model != "auto":
         from .render.registry import parse_model_options, spec
 

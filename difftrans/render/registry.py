@@ -45,7 +45,8 @@ from .model import Model, Prior
 from .term import Option, kind
 
 __all__ = ["Use", "ModelSpec", "Candidate", "MODELS", "MODEL_NAMES", "make_model",
-           "model_options", "parse_model_options", "candidate_specs", "models_markdown", "spec"]
+           "model_options", "parse_model_options", "option_strings", "candidate_specs",
+           "models_markdown", "spec"]
 
 
 @dataclass(frozen=True)
@@ -323,6 +324,28 @@ def model_options(name: str) -> set[str]:
 def parse_model_options(name: str, options: Mapping) -> dict:
     """Validate options for a model before any work (types, ranges, applicability)."""
     return spec(name).parse(options)
+
+
+def option_strings(items) -> dict:
+    """``key=value`` strings -> {key: value}, each value parsed as JSON when it parses (8, 2.5,
+    true, [1, 2]) and kept as the string otherwise — what :meth:`Option.parse` expects; validate
+    the result with :func:`parse_model_options`.
+
+    Raises:
+        ValueError: an item without ``=``.
+    """
+    import json
+
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"expected key=value, got {item!r}.")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k.strip()] = v
+    return out
 
 
 def make_model(name: str, prior: Prior | None = None, **options) -> Model:
