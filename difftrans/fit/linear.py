@@ -149,8 +149,8 @@ def _penalty_kernels(model: Model, smoothness: float, unravel):
 
 def linear_problem(model: Model, image: LinearImage, batch: tuple, loss: str, smoothness: float = 0.0):
     """(linearise(z) -> (H, g, S), value(z) -> S) of the fit's residuals (see the module) for
-    :func:`~difftrans.fit.optimize.lm_loop`, over ``batch`` (:func:`~.fitting.batch`'s tuple:
-    encoded targets, weights [L, H, W], exposure, offset).
+    :func:`~difftrans.fit.optimize.lm_loop`, over ``batch`` (a :class:`~.solve.FitBatch`: the
+    encoded targets, weights [L, H, W], exposure).
 
     Raises:
         ValueError: a loss that is not per pixel.
@@ -158,7 +158,7 @@ def linear_problem(model: Model, image: LinearImage, batch: tuple, loss: str, sm
     if loss not in PER_PIXEL_LOSSES:
         raise ValueError(f"loss: the linear fit needs a per-pixel loss ({', '.join(PER_PIXEL_LOSSES)}), "
                          f"got {loss!r}.")
-    _, _, target, weight, exposure, _, _ = batch
+    target, weight, exposure = batch.target, batch.weight, batch.exposure
     shape = image.shape
     n_lights = shape[0]
     w = np.asarray(weight, np.float64)

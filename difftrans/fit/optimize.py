@@ -356,6 +356,25 @@ def _solver_state(solver, step, x0, data):
 # ---- Levenberg–Marquardt ---------------------------------------------------------------------
 
 
+def leaf_jacobian(fn, tree, data):
+    """∂fn(tree, data)/∂tree as [N, n] (n = the coordinates of ``tree`` in ``ravel_pytree``'s
+    order): forward mode one leaf at a time, the other leaves held fixed, so a column carries
+    tangents only through what its leaf reaches. A colour or ramp leaf applied after a blur costs
+    an element-wise product per column instead of a blur (the blur's primal is shared: one
+    jitted graph, and XLA merges the identical primal computations of the leaves' passes).
+    Measured on ``combined`` (33 coordinates): see BENCHMARKS.md."""
+    leaves, treedef = jax.tree.flatten(tree)
+    cols = []
+    for i, leaf in enumerate(leaves):
+        def one(x, i=i):
+            parts = list(leaves)
+            parts[i] = x
+            return fn(jax.tree.unflatten(treedef, parts), data)
+        j = jax.jacfwd(one)(leaf)
+        cols.append(j.reshape(j.shape[0], -1))
+    return jnp.concatenate(cols, axis=1)
+
+
 @lru_cache(maxsize=128)
 def _lm_kernels(residual_fn, unravel):
     """(linearise, value) jitted once per residual function: the normal equations J^T J, J^T r
@@ -365,7 +384,7 @@ def _lm_kernels(residual_fn, unravel):
 
     def linearise(z, data):
         r = res(z, data)
-        jac = jax.jacfwd(res)(z, data)  # [N, n]: one forward-mode column per coordinate
+        jac = leaf_jacobian(residual_fn, unravel(z), data)
         return jac.T @ jac, jac.T @ r, jnp.sum(r * r)
 
     def value(z, data):

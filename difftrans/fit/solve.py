@@ -1,6 +1,6 @@
 """One optimisation: a model fitted from one start on some of a scene's lights.
 
-The pieces every fit shares — the fold's data as one tuple (:func:`batch`), the objective and its
+The pieces every fit shares — the fold's data as one :class:`FitBatch` (:func:`batch`), the objective and its
 residual vector in the optimiser's coordinates (:func:`objectives`), and :func:`run_fit`, which
 picks the optimiser, moves to its coordinates and back, and routes a linear model through its
 image Jacobian (:mod:`difftrans.fit.linear`). The fold loop, the starts and the scores live in
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from functools import lru_cache
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +35,30 @@ from ..render.model import Model
 from .losses import encoded_targets, loss_norm, ramp_residuals, residuals
 from .optimize import COORDS, lm_loop, resolve_optimizer, run_optimizer
 
-__all__ = ["objectives", "batch", "cached_batch", "batch_offset", "run_fit", "loss_at", "jacobian_key"]
+__all__ = ["FitBatch", "objectives", "batch", "cached_batch", "batch_offset", "run_fit", "loss_at", "jacobian_key"]
+
+
+class FitBatch(NamedTuple):
+    """One fold's data for the optimisers (a pytree: the jitted objectives take it whole).
+
+    Attributes:
+        buffers: the scene's :class:`~difftrans.render.buffers.Buffers`.
+        lights: every fit light's stacked :class:`~difftrans.render.buffers.LightInput` (with the
+            model's per-light caches where :func:`cached_batch` filled them).
+        target: [L, H, W, 3] the training truth encoded by the loss.
+        weight: [L, H, W] per-pixel weights (0 on the lights the fold does not train on).
+        exposure: [L] per-light exposures (``lab``) or a scalar.
+        film: [H, W] the film alignment of the renders.
+        offset: scalar, the loss's constant (the objective is Σ r² − offset).
+    """
+
+    buffers: Any
+    lights: Any
+    target: jax.Array
+    weight: jax.Array
+    exposure: jax.Array
+    film: jax.Array
+    offset: jax.Array
 
 
 def jacobian_key(model: Model) -> tuple:
@@ -46,9 +70,8 @@ def jacobian_key(model: Model) -> tuple:
 def objectives(model: Model, loss: str, smoothness: float = 0.0, coords: str = "u"):
     """(objective(x, data), residual_fn(x, data)): the fitting loss of the optimiser's
     coordinates ``x`` (``u``: unconstrained values, ``box``: box coordinates, see
-    :mod:`difftrans.render.constraints`) over ``data`` = :func:`batch`'s ``(buffers, lights,
-    encoded targets [L, H, W, 3], weight [L, H, W], exposure ([L] or scalar), film [H, W],
-    offset)``, and its residual vector: the image residuals over √(the loss's normaliser), the
+    :mod:`difftrans.render.constraints`) over ``data``, a :class:`FitBatch`, and its residual
+    vector: the image residuals over √(the loss's normaliser), the
     terms' regulariser residuals and the ramp smoothness's. ``objective = Σ r² − offset``. The same
     functions (so the same compiled steps) serve every fold."""
     cons = model.constraints
@@ -59,7 +82,8 @@ def objectives(model: Model, loss: str, smoothness: float = 0.0, coords: str = "
         return to_constrained(cons, x) if coords == "u" else from_box(cons, x)
 
     def residual_fn(x, data):
-        buffers, lights, target, weight, exposure, film, _ = data
+        buffers, lights, target, weight, exposure, film = (data.buffers, data.lights, data.target,
+                                                           data.weight, data.exposure, data.film)
         p = params_of(x)
         pred = model.render_lights(p, buffers, lights) * film[None, :, :, None]
         r = residuals(pred, target, weight, loss, exposure, encoded=True)
@@ -70,7 +94,7 @@ def objectives(model: Model, loss: str, smoothness: float = 0.0, coords: str = "
 
     def objective(x, data):
         r = residual_fn(x, data)
-        return jnp.sum(r * r) - data[6]
+        return jnp.sum(r * r) - data.offset
 
     return objective, residual_fn
 
@@ -78,11 +102,11 @@ def objectives(model: Model, loss: str, smoothness: float = 0.0, coords: str = "
 @lru_cache(maxsize=256)
 def _sum_of_squares(objective):
     """The scale of the optimisers' relative tests: Σ r² = objective + offset (≥ 0)."""
-    return lambda x, data: objective(x, data) + data[6]
+    return lambda x, data: objective(x, data) + data.offset
 
 
-def batch(data, loss: str, lights) -> tuple:
-    """The optimiser's ``data`` tuple (see :func:`objectives`) for a fit on ``lights`` (the other
+def batch(data, loss: str, lights) -> FitBatch:
+    """The optimiser's ``data`` (see :func:`objectives`) for a fit on ``lights`` (the other
     lights of ``data.fit_lights`` get weight 0, so every subset shares one compiled step); kept
     in ``data.memo`` (when the data has one) per loss and light set."""
     memo = getattr(data, "memo", None)
@@ -99,14 +123,14 @@ def batch(data, loss: str, lights) -> tuple:
         stacked = data.inputs.subset(data.fit_lights)
         if memo is not None:
             memo[("fit lights",)] = stacked
-    out = (data.inputs.buffers, stacked, target, jnp.asarray(weight),
-           jnp.asarray(exposure, jnp.float32), jnp.asarray(data.film), jnp.asarray(offset, jnp.float32))
+    out = FitBatch(data.inputs.buffers, stacked, target, jnp.asarray(weight),
+                   jnp.asarray(exposure, jnp.float32), jnp.asarray(data.film), jnp.asarray(offset, jnp.float32))
     if memo is not None:
         memo[key] = out
     return out
 
 
-def cached_batch(model: Model, data, loss: str, lights) -> tuple:
+def cached_batch(model: Model, data, loss: str, lights) -> FitBatch:
     """:func:`batch` with the fit lights' per-light caches of ``model``'s terms filled in
     (:meth:`~difftrans.render.model.Model.with_light_cache`; computed once per data and term set,
     kept in ``data.memo``). The same tuple as :func:`batch` for a model without such terms."""
@@ -117,10 +141,10 @@ def cached_batch(model: Model, data, loss: str, lights) -> tuple:
     key = ("light cache", tuple(sorted(t.cache_key for t in model.terms if t.light_cache is not None)))
     stacked = memo.get(key) if memo is not None else None
     if stacked is None:
-        stacked = model.with_light_cache(out[0], out[1])
+        stacked = model.with_light_cache(out.buffers, out.lights)
         if memo is not None:
             memo[key] = stacked
-    return (out[0], stacked) + tuple(out[2:])
+    return out._replace(lights=stacked)
 
 
 def run_fit(model: Model, data, cfg, lights, p0: dict, desc: str = "fit",
@@ -146,7 +170,7 @@ def run_fit(model: Model, data, cfg, lights, p0: dict, desc: str = "fit",
             memo[key] = LIN.image_jacobian(model, data)
         jac_s = time.perf_counter() - t0
         linearise, value = LIN.linear_problem(model, memo[key], jdata, cfg.loss, float(cfg.smoothness))
-        res = lm_loop(linearise, value, x0, bounds=bounds, offset=float(jdata[6]), steps=cfg.steps,
+        res = lm_loop(linearise, value, x0, bounds=bounds, offset=float(jdata.offset), steps=cfg.steps,
                       tol=cfg.tol, desc=desc, name="lm")
         res.seconds += jac_s
         res.extra["linear"] = True
@@ -154,7 +178,7 @@ def run_fit(model: Model, data, cfg, lights, p0: dict, desc: str = "fit",
     else:
         objective, residual_fn = objectives(model, cfg.loss, float(cfg.smoothness), coords)
         res = run_optimizer(name, objective, residual_fn, x0, jdata, steps=cfg.steps, lr=cfg.lr,
-                            tol=cfg.tol, desc=desc, bounds=bounds, offset=float(jdata[6]),
+                            tol=cfg.tol, desc=desc, bounds=bounds, offset=float(jdata.offset),
                             scale_fn=_sum_of_squares(objective))
     return res, (from_box(cons, res.u) if box else to_constrained(cons, res.u))
 
@@ -167,7 +191,7 @@ def loss_at(model: Model, data, cfg, lights, params: dict) -> float:
 
 def batch_offset(data, loss: str, lights) -> float:
     """The constant the ``lab`` loss subtracts on ``lights`` (0 for the other losses)."""
-    return float(batch(data, loss, lights)[6])
+    return float(batch(data, loss, lights).offset)
 
 
 

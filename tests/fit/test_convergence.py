@@ -234,7 +234,7 @@ def test_the_linear_fit_sees_the_same_loss_and_gradient_as_the_objective(tiny_sc
     flat, unravel = jax.flatten_util.ravel_pytree(z0)
     z = np.asarray(flat) * np.random.default_rng(7).uniform(0.7, 1.3, flat.shape)
     _, g, s = linearise(z)
-    want_s = float(objective(unravel(jnp.asarray(z, jnp.float32)), jd)) + float(jd[6])
+    want_s = float(objective(unravel(jnp.asarray(z, jnp.float32)), jd)) + float(jd.offset)
     want_g = 0.5 * np.asarray(jax.flatten_util.ravel_pytree(
         jax.grad(objective)(unravel(jnp.asarray(z, jnp.float32)), jd))[0])
     assert s == pytest.approx(want_s, rel=1e-4)

@@ -3,11 +3,13 @@ divergence and non-finite losses are reported as such, tiny budgets work, every 
 
 from __future__ import annotations
 
+import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from difftrans.fit.optimize import adam, lbfgs, levenberg_marquardt
+from difftrans.fit.optimize import adam, lbfgs, leaf_jacobian, levenberg_marquardt
 
 TARGET = jnp.array([1.0, -2.0, 0.5])
 
@@ -51,3 +53,27 @@ def test_a_non_finite_loss_stops_the_fit_with_the_reason():
 def test_tiny_budgets(steps):
     r = adam(quad, {"x": jnp.zeros(3)}, TARGET, steps=steps, lr=0.1)
     assert len(r.losses) == r.steps + 1 <= steps + 1 and np.isfinite(r.losses).all()
+
+
+def test_the_leaf_by_leaf_jacobian_equals_the_flat_one_and_finite_differences():
+    """Leaves of several shapes, an output coupling them nonlinearly: the columns come back in
+    ``ravel_pytree``'s order (the LM loop's flat coordinates)."""
+    tree = {"b": jnp.array([[0.3, -0.7], [1.1, 0.2]]), "a": jnp.array(0.8), "c": jnp.array([0.5, 2.0, -1.0])}
+
+    def fn(t, data):
+        return jnp.concatenate([jnp.sin(t["a"] * t["b"]).reshape(-1) * data,
+                                t["c"] ** 2 * t["a"] + jnp.sum(t["b"])])
+
+    flat, unravel = jax.flatten_util.ravel_pytree(tree)
+    got = np.asarray(leaf_jacobian(fn, tree, 2.0))
+    want = np.asarray(jax.jacfwd(lambda z: fn(unravel(z), 2.0))(flat))
+    assert got.shape == (7, 8)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+    h = 1e-3
+    z = np.asarray(flat, np.float64)
+    for j in range(z.size):
+        e = np.zeros_like(z)
+        e[j] = h
+        fd = (np.asarray(fn(unravel(jnp.asarray(z + e, jnp.float32)), 2.0), np.float64)
+              - np.asarray(fn(unravel(jnp.asarray(z - e, jnp.float32)), 2.0), np.float64)) / (2 * h)
+        np.testing.assert_allclose(got[:, j], fd, atol=2e-3)
