@@ -1,15 +1,20 @@
-"""The one registry of model configurations the tests run: every registered model and every
-option value that changes a code path (JAX model, gradients, exported shaders, GL check).
+"""The model configurations the tests run: every model of the registry at its defaults (labelled
+by the model's name, read from :data:`~difftrans.render.registry.MODEL_NAMES`, so a new model is
+tested without an edit here) and the option values that change a code path (JAX model,
+gradients, exported shaders, GL check), listed in :data:`VARIANTS`.
 
 Each configuration is compiled once per test process, so options are combined rather than one
 per config. ``export=False`` marks configurations the exporter does not support (with the
 reason); ``render=False`` those that add nothing to the JAX model tests (their code paths are
-covered by other configurations) but do to the exported shaders.
+covered by other configurations) but do to the exported shaders. A variant labelled with a
+model's name replaces that model's default configuration.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+from difftrans.render.registry import MODEL_NAMES
 
 
 @dataclass(frozen=True)
@@ -20,12 +25,13 @@ class Config:
     export: bool = True
 
 
-CONFIGS = {
-    "lambert": Config("lambert"),
+VARIANTS = {
     "lambert_noshadow": Config("lambert", {"shadows": False}, render=False),
     "wrap": Config("wrap", render=False),
     "wrap_energy_shadow": Config("wrap", {"variant": "energy", "shadows": True}),
     "wrap_baked": Config("wrap", {"variant": "baked", "ramp_size": 9, "shadows": False}),
+    # the default (shadowed ramp) is exported; the JAX tests run it unshadowed
+    "depthmap": Config("depthmap", render=False),
     "depthmap_ramp": Config("depthmap", {"shadows": False}),
     "depthmap_ramp_nearest": Config("depthmap", {"monotone": False, "filtering": "nearest",
                                                  "front": "lambert"}, render=False),
@@ -59,7 +65,7 @@ CONFIGS = {
     "lut_thick": Config("lut", {"slices": 2, "table_size": (5, 2), "shadows": False}),
     "lut_thick_poly": Config("lut", {"slices": 4, "vl_form": "poly", "monotone": True},
                              render=False),
-    "transmittance_skin": Config("transmittance"),
+    "transmittance": Config("transmittance"),
     "transmittance_fitted_nearest": Config("transmittance", {"profile": "fitted", "filtering": "nearest",
                                                              "front": "wrap", "shadows": False}),
     "transmittance_hdrp_thick": Config("transmittance", {"form": "hdrp"}),
@@ -106,7 +112,30 @@ CONFIGS = {
                           render=False),
 }
 
+CONFIGS = {name: Config(name) for name in MODEL_NAMES} | VARIANTS
+
 #: the JAX model / gradient tests' configurations: label -> (model, options)
 RENDER = {k: (c.model, c.options) for k, c in CONFIGS.items() if c.render}
 #: the export tests' configurations
 EXPORT = {k: (c.model, c.options) for k, c in CONFIGS.items() if c.export}
+
+
+def configs_of(model: str, configs: dict | None = None) -> list[str]:
+    """The labels of ``model``'s configurations (of ``configs``, default every one)."""
+    return [k for k, (m, _) in (configs or {k: (c.model, c.options) for k, c in CONFIGS.items()}).items()
+            if m == model]
+
+
+#: one configuration per model for the checks that cost seconds per configuration (eager
+#: evaluation, the light loop): the model's default when the render tests run it, else its first
+def _per_model(configs: dict) -> dict[str, str]:
+    out = {}
+    for label, (model, _) in configs.items():
+        if label == model or model not in out:
+            out[model] = label
+    return out
+
+
+PER_MODEL = _per_model(RENDER)
+#: the same over the export configurations (the checks under other light kinds)
+EXPORT_PER_MODEL = _per_model(EXPORT)

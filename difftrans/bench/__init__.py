@@ -46,6 +46,9 @@ BENCH_VERSION = 1
 #: the issue's targets: forward ≤ its GLSL on llvmpipe (at ``target_res``), value-and-gradient
 #: ≤ 4 × forward, a full fit of wrap or tsd (8 lights at 256²) under 30 s
 TARGETS = {"forward_vs_glsl": 1.0, "value_and_grad_ratio": 4.0, "fit_seconds": 30.0}
+#: the models the ``fit_seconds`` target is set for (the project's speed goal: a full fit of a
+#: cheap trick and of texture-space diffusion, 8 lights at 256², under 30 s)
+FIT_TARGET_MODELS = ("wrap", "tsd")
 
 
 @dataclass(frozen=True)
@@ -263,7 +266,7 @@ def _targets(result: dict, cfg: BenchConfig) -> list[dict]:
         rows.append({"target": "value_and_grad_ratio", "model": name, "value": vg,
                      "limit": TARGETS["value_and_grad_ratio"], "met": vg <= TARGETS["value_and_grad_ratio"]})
     for name, fits in (result.get("fit") or {}).get("models", {}).items():
-        if name in ("wrap", "tsd"):
+        if name in FIT_TARGET_MODELS:
             for opt, f in fits.items():
                 rows.append({"target": "fit_seconds", "model": name, "optimizer": opt,
                              "value": f["seconds"], "limit": TARGETS["fit_seconds"],

@@ -562,7 +562,8 @@ class ParentFit:
 def _parent_fit(model: Model, data: FitData, cfg: FitConfig, memo: dict, final: bool):
     """(the parent model, its :class:`ParentFit` on ``data``'s folds, and on all lights when
     ``final``), fitted once per memo; (None, None) for a root or without ``cfg.nest``."""
-    from ..render.nesting import NestError, nest_plan, parent_model
+    from ..render.nesting import NestError, nest_plan
+    from ..render.registry import parent_model
 
     if not cfg.nest:
         return None, None

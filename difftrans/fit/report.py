@@ -147,7 +147,8 @@ def _starts_doc(f) -> dict:
     """The fit's starts and nesting: the registry parent whose fit was nested into the starts,
     whether the nesting reproduces the parent exactly (and why not), and per fold which start's
     fit was chosen and how (training loss among one optimum, or inner validation)."""
-    from ..render.nesting import nesting_notes, parent_model
+    from ..render.nesting import nesting_notes
+    from ..render.registry import parent_model
 
     parent = parent_model(f.model)
     notes = nesting_notes(f.model, parent) if parent is not None else []

@@ -28,8 +28,17 @@ from .constraints import (
 )
 from .lights import LightArrays, incident, light_arrays, stack_lights
 from .model import Model, Prior, Term, prior_from_scene
-from .registry import MODEL_NAMES, MODELS, make_model, model_options, parse_model_options
-from .term import KINDS, GLNeeds, Option, Param, TermKind, kind, kinds, register
+from .registry import (
+    KINDS,
+    MODEL_NAMES,
+    MODELS,
+    kind,
+    kinds,
+    make_model,
+    model_options,
+    parse_model_options,
+)
+from .term import GLNeeds, Option, Param, TermKind
 
 __all__ = ["Buffers", "Screen", "ViewThickness", "UVMaps", "LightMap", "LightExact", "LightInput",
            "resolve", "LightArrays", "light_arrays", "stack_lights", "incident", "Model", "Term",
@@ -37,4 +46,4 @@ __all__ = ["Buffers", "Screen", "ViewThickness", "UVMaps", "LightMap", "LightExa
            "MODEL_NAMES", "MODELS", "Constraint", "Real", "Positive", "Unit", "Bounded",
            "MonotoneDecreasing", "MonotoneIncreasing", "Simplex", "to_constrained",
            "to_unconstrained", "count_params", "Option", "Param", "GLNeeds", "TermKind",
-           "register", "kind", "kinds", "KINDS"]
+           "kind", "kinds", "KINDS"]

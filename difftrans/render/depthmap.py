@@ -47,7 +47,7 @@ from .profiles import (
 )
 from .ramps import ramp_lookup, ramp_positions
 from .specular import fresnel_transmittance
-from .term import Axis, GLNeeds, Option, Param, Term, TermKind, register
+from .term import Axis, GLNeeds, Option, Param, Term, TermKind
 
 __all__ = ["RampTransmission", "ExpTransmission", "BurleyTransmission", "transmission_term",
            "transmission_profile", "TRANSMISSION_PROFILES", "THICKNESS_SOURCES", "TRANSMISSION",
@@ -170,7 +170,7 @@ def transmission_term(profile: str = "ramp", ramp_size: int = 8, t_max: float | 
             trans = trans * t_in * t_out
         return sh.mask * trans * sh.irradiance / jnp.pi
 
-    return Term(kind="transmission", name=name, params=cons,
+    return Term(spec=TRANSMISSION, name=name, params=cons,
                 init=lambda prior: _guess(prior, profile, ramp_size, t_max), render=render,
                 passes=frozenset(passes),
                 options={"profile": profile, "ramp_size": ramp_size if profile == "ramp" else 0,
@@ -412,7 +412,7 @@ def _off(term: Term, prior: Prior):
     return p._replace(amplitude=jnp.zeros_like(p.amplitude))
 
 
-TRANSMISSION = register(TermKind(
+TRANSMISSION = TermKind(
     name="transmission",
     summary="light through the object, thickness from the light's depth map, T(t) per channel",
     source="Hery; Green, GPU Gems ch. 16 (depth-map translucency); Christensen & Burley 2015",
@@ -428,4 +428,4 @@ TRANSMISSION = register(TermKind(
         Option("thickness", "map", "str", choices=THICKNESS_SOURCES,
                help="map (the technique) | exact | inside (ray-cast references)"),
     ),
-    build=transmission_term, shader=_shader, engine=_engine, gl=_gl, off=_off))
+    build=transmission_term, shader=_shader, engine=_engine, gl=_gl, off=_off)

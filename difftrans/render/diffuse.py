@@ -27,7 +27,7 @@ from .constraints import MonotoneIncreasing, Unit
 from .model import SHADOW_BIAS, Prior, front_visibility, screen_visibility
 from .profiles import ENGINES, engine_block, error, field, gltf_block, opaque_blocks, wrap_fit
 from .ramps import ramp_lookup, ramp_positions
-from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind, register
+from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind
 
 __all__ = ["AlbedoParams", "WrapParams", "RampParams", "lambert_term", "wrap_term",
            "wrap_function", "albedo_guess", "WRAP_VARIANTS", "LAMBERT", "WRAP", "BIAS_OPTION",
@@ -76,7 +76,7 @@ def lambert_term(shadows: bool = True, bias: float = SHADOW_BIAS, name: str = "l
         vis = screen_visibility(buffers, light, bias) if shadows else 1.0
         return sh.mask * (p.albedo / jnp.pi) * sh.irradiance * jnp.maximum(sh.n_dot_l, 0.0) * vis
 
-    return Term(kind="lambert", name=name, params=AlbedoParams(ALBEDO),
+    return Term(spec=LAMBERT, name=name, params=AlbedoParams(ALBEDO),
                 init=lambda prior: AlbedoParams(albedo_guess(prior)), render=render,
                 passes=frozenset({"shadow_map"} if shadows else set()),
                 options={"shadows": shadows, "bias": bias}, linear=True)
@@ -105,7 +105,7 @@ def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
         ramp = Param((ramp_size, 3), MonotoneIncreasing(), "unitless",
                      "baked wrap lighting f(n.l), albedo folded in (radiance = f/pi * E)",
                      axes=(Axis("n_dot_l", "cosine", -1.0, 1.0),))
-        return Term(kind="wrap", name=name, params=RampParams(ramp), init=init, render=render,
+        return Term(spec=WRAP, name=name, params=RampParams(ramp), init=init, render=render,
                     passes=passes, options={"variant": variant, "ramp_size": ramp_size,
                                             "shadows": shadows, "bias": bias}, linear=True)
 
@@ -116,7 +116,7 @@ def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
 
     wrap = Param((3,), Unit(), "unitless",
                  "per-channel wrap w (0 = Lambert, 1 = wraps the whole sphere)")
-    return Term(kind="wrap", name=name, params=WrapParams(ALBEDO, wrap),
+    return Term(spec=WRAP, name=name, params=WrapParams(ALBEDO, wrap),
                 init=lambda prior: WrapParams(albedo_guess(prior), _wrap_guess(prior)),
                 render=render, passes=passes,
                 options={"variant": variant, "shadows": shadows, "bias": bias})
@@ -273,14 +273,14 @@ def _wrap_from_lambert(term: Term, parent: Term, p: AlbedoParams):
     return WrapParams(jnp.asarray(p.albedo, jnp.float32), jnp.zeros(3, jnp.float32))
 
 
-LAMBERT = register(TermKind(
+LAMBERT = TermKind(
     name="lambert", summary="Lambert diffuse, RGB albedo (the opaque baseline)",
     source="Lambert's cosine law; shadow mapping with 2×2 PCF",
     options=(shadows_option(), BIAS_OPTION),
     build=lambert_term, shader=_lambert_shader, engine=_lambert_engine,
-    gl=lambda t: GLNeeds(shadow_ties=t.options["shadows"])))
+    gl=lambda t: GLNeeds(shadow_ties=t.options["shadows"]))
 
-WRAP = register(TermKind(
+WRAP = TermKind(
     name="wrap", summary="wrap lighting with a per-channel wrap (or a baked n·l ramp)",
     source="Green, GDC 2004 (NVIDIA, the seed talk): wrap lighting with colour shift",
     options=(Option("variant", "wrap", "str", choices=WRAP_VARIANTS, help="wrap function"),
@@ -290,4 +290,4 @@ WRAP = register(TermKind(
     gl=lambda t: GLNeeds(shadow_ties=t.options["shadows"]),
     nest={"lambert": Nesting(_wrap_from_lambert, exact=False, note=(
         "exact for the wrap and energy variants (w = 0) and a baked ramp with an odd ramp_size; "
-        "an even ramp has no texel at n.l = 0, so its linear interpolation cannot bend there"))}))
+        "an even ramp has no texel at n.l = 0, so its linear interpolation cannot bend there"))})

@@ -46,7 +46,7 @@ from .diffuse import ALBEDO, BIAS_OPTION, albedo_guess, shadows_option
 from .model import SHADOW_BIAS, Prior, screen_visibility
 from .numerics import dot, saturate
 from .profiles import engine_block, field, rounded
-from .term import GLNeeds, Nesting, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Nesting, Option, Param, Term, TermKind
 
 __all__ = ["FilamentParams", "FilamentMapParams", "filament_term", "filament_lobes",
            "THICKNESS_MODES", "FILAMENT", "FILAMENT_POWER_DEFAULT", "FILAMENT_THICKNESS_DEFAULT"]
@@ -125,7 +125,7 @@ def filament_term(thickness: str = "constant", shadows: bool = True, bias: float
         return sh.mask * ((front + p.subsurface_color * sss) / jnp.pi * sh.irradiance)
 
     passes = ({"shadow_map"} if shadows else set()) | ({"depth_map"} if thickness == "map" else set())
-    return Term(kind="filament", name=name, params=cons, init=lambda prior: _guess(prior, thickness),
+    return Term(spec=FILAMENT, name=name, params=cons, init=lambda prior: _guess(prior, thickness),
                 render=render, passes=frozenset(passes),
                 options={"thickness": thickness, "shadows": shadows, "bias": bias})
 
@@ -241,7 +241,7 @@ def _from_lambert(term: Term, parent: Term, p) -> FilamentParams | FilamentMapPa
                           jnp.full((1,), FILAMENT_THICKNESS_DEFAULT, jnp.float32))
 
 
-FILAMENT = register(TermKind(
+FILAMENT = TermKind(
     name="filament",
     summary="Filament's subsurface model: Lambert + subsurfaceColor·mix(back, 1, fwd)·(1 − t)/π",
     source="google/filament shaders/src/shading_model_subsurface.fs (subsurfaceColor, "
@@ -250,4 +250,4 @@ FILAMENT = register(TermKind(
                     help="constant (fitted t) | map (t = saturate(depth-map thickness / range))"),
              shadows_option(), BIAS_OPTION),
     build=filament_term, shader=_shader, engine=_engine, gl=_gl,
-    nest={"lambert": Nesting(_from_lambert)}))
+    nest={"lambert": Nesting(_from_lambert)})

@@ -28,7 +28,7 @@ from .lights import incident
 from .model import Prior
 from .profiles import ENGINES, engine_block, field, rounded
 from .ramps import ramp_lookup, ramp_positions
-from .term import Axis, Option, Param, Term, TermKind, register
+from .term import Axis, Option, Param, Term, TermKind
 
 __all__ = ["PhysicalFog", "RampFog", "AdditiveFog", "fog_term", "FOG_FORMS", "FOG", "FOG_T_MAX_DEFAULT"]
 
@@ -106,7 +106,7 @@ def fog_term(form: str = "physical", ramp_size: int = 8, t_max: float | None = N
         # texels hold (the physical form gives it by itself)
         return jnp.where((sh.mask > 0) & (t[..., None] > 0), fogged, l0)
 
-    return Term(kind="fog", name=name, params=cons, init=lambda prior: _guess(prior, form, ramp_size, t_max),
+    return Term(spec=FOG, name=name, params=cons, init=lambda prior: _guess(prior, form, ramp_size, t_max),
                 render=render, passes=frozenset({"view_thickness", "backdrop"}),
                 options={"form": form, "ramp_size": ramp_size if form != "physical" else 0,
                          "t_max": t_max})
@@ -188,7 +188,7 @@ def _engine(t, p):
     return {"fog": fog, "engines": _NOT_A_SURFACE | {"gltf": gltf}}, missing
 
 
-FOG = register(TermKind(
+FOG = TermKind(
     name="fog", summary="volume fog from summed front/back depths over the backdrop",
     source="Green, GDC 2004 (the seed talk); Hoffman & Preetham's L = L0 Fex + Lin",
     options=(Option("form", "physical", "str", choices=FOG_FORMS, help="fog function"),
@@ -196,4 +196,4 @@ FOG = register(TermKind(
              Option("t_max", FOG_T_MAX_DEFAULT, "float", lo=1e-3, hi=1e6,
                     prior=lambda prior: float(prior.thickness_scale),
                     help="view thickness the ramps span, mm")),
-    build=fog_term, over_backdrop=True, shader=_shader, engine=_engine))
+    build=fog_term, over_backdrop=True, shader=_shader, engine=_engine)

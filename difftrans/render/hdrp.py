@@ -44,7 +44,7 @@ from .diffuse import albedo_guess
 from .model import SHADOW_BIAS, Prior
 from .numerics import saturate
 from .profiles import rounded, searchlight_scale
-from .term import GLNeeds, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Option, Param, Term, TermKind
 
 __all__ = ["HDRPTransmission", "hdrp_term", "burley_transmittance", "burley_fit", "baked_thickness",
            "MODES", "WRAP", "HDRP_TRANSMISSION"]
@@ -112,7 +112,7 @@ def hdrp_term(mode: str = "thick", shrink: float = SHADOW_BIAS, filtering: str =
         back = saturate((WRAP - sh.n_dot_l) / (1.0 + WRAP) ** 2)
         return sh.mask * trans * back * sh.irradiance / jnp.pi
 
-    return Term(kind="hdrp_transmission", name=name, params=cons, init=_init, render=render,
+    return Term(spec=HDRP_TRANSMISSION, name=name, params=cons, init=_init, render=render,
                 passes=frozenset({"local_thickness"} | ({"depth_map"} if thick else set())),
                 options={"mode": mode, "shrink": float(shrink) if thick else 0.0,
                          "filtering": filtering if thick else "bilinear"})
@@ -265,7 +265,7 @@ def _off(term: Term, prior: Prior) -> HDRPTransmission:
     return p._replace(tint=jnp.zeros_like(p.tint))
 
 
-HDRP_TRANSMISSION = register(TermKind(
+HDRP_TRANSMISSION = TermKind(
     name="hdrp_transmission",
     summary="HDRP transmission (A/4)(e^(−t/d) + 3e^(−t/3d)): thick (shadow map) or thin "
             "(baked map)",
@@ -278,4 +278,4 @@ HDRP_TRANSMISSION = register(TermKind(
                help="lookup point moved into the surface, mm"),
         Option("filtering", "bilinear", "str", choices=FILTERS, help="depth-map taps"),
     ),
-    build=hdrp_term, shader=_shader, engine=_engine, gl=_gl, off=_off))
+    build=hdrp_term, shader=_shader, engine=_engine, gl=_gl, off=_off)

@@ -72,7 +72,7 @@ from .model import SHADOW_BIAS, Prior, screen_visibility
 from .numerics import dot, safe_div
 from .sampling import bilinear, uv_to_texel
 from .separable import ladder_sigmas as blur_sigmas
-from .term import GLNeeds, Nesting, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Nesting, Option, Param, Term, TermKind
 from .tsd import EDGES, GaussTSD, blur_texture, prepare_blur, texel_irradiance
 
 __all__ = ["LearnedMLP", "learned_term", "blur_sigmas", "features", "light_quantities",
@@ -253,7 +253,7 @@ def learned_term(width: int = 32, depth: int = 2, n_blur: int = 4, blur_mm: floa
                # the atlas passes' kernel (:func:`~difftrans.render.separable.blur_kernel`)
                "kernel": "ladder"}
     passes = {"uv", "depth_map", "curvature"} | ({"shadow_map"} if shadows else set())
-    term = Term(kind="learned_mlp", name=name, params=params, init=init, render=render,
+    term = Term(spec=LEARNED, name=name, params=params, init=init, render=render,
                 penalty=penalty, passes=frozenset(passes), options=options, light_cache=light_maps)
     return term
 
@@ -396,7 +396,7 @@ def _blur_prior(prior) -> float:
     return float(np.clip(0.5 * np.max(prior.burley_d), 0.01, 100.0))
 
 
-LEARNED = register(TermKind(
+LEARNED = TermKind(
     name="learned_mlp",
     summary="learned: a per-pixel tanh MLP over the passes (thickness, curvature, texture-space "
             "blurred irradiance) weighting each light quantity per channel",
@@ -418,4 +418,4 @@ LEARNED = register(TermKind(
         shadows_option(), BIAS_OPTION,
     ),
     build=learned_term, shader=_shader, engine=_engine, gl=_gl,
-    nest={"lambert": Nesting(_from_lambert)}))
+    nest={"lambert": Nesting(_from_lambert)})

@@ -37,7 +37,7 @@ from .diffuse import albedo_guess
 from .model import Prior
 from .numerics import dot, saturate
 from .profiles import rounded
-from .term import GLNeeds, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Option, Param, Term, TermKind
 
 __all__ = ["LocalThicknessParams", "LocalThicknessTalk", "localthickness_term", "lobe",
            "LOCALTHICKNESS"]
@@ -107,7 +107,7 @@ def localthickness_term(per_channel: bool = True, name: str = "localthickness") 
             f = f * p.albedo
         return sh.mask * f * s.local_thickness[..., None] * sh.irradiance / jnp.pi
 
-    return Term(kind="localthickness", name=name, params=cons,
+    return Term(spec=LOCALTHICKNESS, name=name, params=cons,
                 init=lambda prior: _init(prior, per_channel), render=render,
                 passes=frozenset({"local_thickness"}), options={"per_channel": per_channel})
 
@@ -195,10 +195,10 @@ def _off(term: Term, prior: Prior):
     return p._replace(scale=jnp.zeros_like(p.scale), ambient=jnp.zeros_like(p.ambient))
 
 
-LOCALTHICKNESS = register(TermKind(
+LOCALTHICKNESS = TermKind(
     name="localthickness",
     summary="local-thickness translucency: E(pow(v·−(l + nδ), p)·s + a)·thickness map",
     source="Barré-Brisebois & Bouchard, GDC 2011 (Frostbite): local-thickness translucency",
     options=(Option("per_channel", True, "bool",
                     help="distortion/power/scale/ambient per RGB channel (albedo folded in)"),),
-    build=localthickness_term, shader=_shader, engine=_engine, gl=lambda t: GLNeeds(), off=_off))
+    build=localthickness_term, shader=_shader, engine=_engine, gl=lambda t: GLNeeds(), off=_off)

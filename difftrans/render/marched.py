@@ -54,7 +54,7 @@ from .model import SHADOW_BIAS, Prior
 from .numerics import dot, safe_div, safe_sqrt, saturate
 from .profiles import ENGINES, rounded
 from .specular import fresnel_transmittance
-from .term import GLNeeds, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Option, Param, Term, TermKind
 
 __all__ = ["MarchedParams", "MarchedIsotropic", "marched_term", "refract_view", "hg_phase",
            "march_extent", "PHASES", "G_BOUND", "MARCHED"]
@@ -174,7 +174,7 @@ def marched_term(samples: int = 8, mfp: float = MFP_DEFAULT, s_max: float | None
             out = out * fresnel_transmittance(saturate(dot(s.normal, s.view)), buffers.eta)
         return sh.mask * out
 
-    return Term(kind="marched_ss", name=name, params=cons, init=lambda prior: _guess(prior, phase),
+    return Term(spec=MARCHED, name=name, params=cons, init=lambda prior: _guess(prior, phase),
                 render=render, passes=frozenset(passes),
                 options={"samples": samples, "mfp": float(mfp), "s_max": s_max, "clip": clip,
                          "phase": phase, "fresnel": fresnel, "refract": refract,
@@ -287,7 +287,7 @@ def _s_max_prior(prior) -> float:
     return float(prior.thickness_scale)
 
 
-MARCHED = register(TermKind(
+MARCHED = TermKind(
     name="marched_ss",
     summary="single scattering marched along the refracted view ray: N depth-map samples, "
             "Henyey-Greenstein phase, exp(-sigma_t (d_in + s))",
@@ -305,4 +305,4 @@ MARCHED = register(TermKind(
         Option("refract", True, "bool", help="refract the view ray with the scene's eta"),
         BIAS_OPTION,
     ),
-    build=marched_term, shader=_shader, engine=_engine, gl=_gl, off=_off))
+    build=marched_term, shader=_shader, engine=_engine, gl=_gl, off=_off)

@@ -4,7 +4,8 @@ Nearly every family contains a simpler one: wrap lighting with w = 0 is Lambert,
 without a back colour is wrap, depth-map transmission with a zero ramp leaves its front term, the
 view-dependent table holds any n·l function. The registry declares each model's parent
 (:attr:`~difftrans.render.registry.ModelSpec.parent`, a model of the registry with options
-derived from the child's) and every term kind how it takes over a parent term
+derived from the child's; :func:`~difftrans.render.registry.parent_model` builds it) and every
+term kind how it takes over a parent term
 (:attr:`~difftrans.render.term.TermKind.nest`, a :class:`~difftrans.render.term.Nesting`) or
 switches itself off (:attr:`~difftrans.render.term.TermKind.off`). :func:`nest_params` combines
 them: the fitter starts a fit from its fitted parent as well as from its own initial guess, so a
@@ -23,24 +24,11 @@ from collections.abc import Mapping
 from .model import Model, Prior
 from .term import Term
 
-__all__ = ["NestError", "nest_params", "nest_plan", "nesting_notes", "parent_model", "is_exact"]
+__all__ = ["NestError", "nest_params", "nest_plan", "nesting_notes", "is_exact"]
 
 
 class NestError(ValueError):
     """The child model cannot represent its parent's image (the message says which term)."""
-
-
-def parent_model(model: Model, prior: Prior | None = None) -> Model | None:
-    """The registry's parent of ``model`` (built with options derived from the model's), or None
-    for a root (Lambert, the fog) or a model the registry does not name."""
-    from .registry import MODELS, make_model
-
-    spec = MODELS.get(model.name)
-    if spec is None or spec.parent is None:
-        return None
-    opts = {k: model.options.get(k, o.default) for k, o in spec.options().items()}
-    name, popts = spec.parent(opts)
-    return make_model(name, prior, **popts)
 
 
 def _same(a: Term, b: Term) -> bool:

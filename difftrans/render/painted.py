@@ -74,7 +74,7 @@ from .profiles import ENGINES, rounded
 from .sampling import bilinear, uv_to_texel
 from .specular import fresnel_transmittance
 from .tables import table_of
-from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind, register
+from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind
 
 __all__ = ["painted_term", "params_class", "map_lookup", "map_axes", "map_differences",
            "smoothness_residuals", "LAYERS", "INTERIOR", "MAP_SIZE_DEFAULT", "SMOOTH_DEFAULT",
@@ -273,7 +273,7 @@ def painted_term(profile: str = "ramp", ramp_size: int = 8, t_max: float | None 
             return smoothness_residuals([getattr(p, pre + f) for pre in prefixes
                                          for f in ("density", "tint")], weight)
 
-    return Term(kind="painted_maps", name=name, params=cons, init=init, render=render,
+    return Term(spec=PAINTED, name=name, params=cons, init=init, render=render,
                 prepare=prepare, penalty=penalty, passes=frozenset({"depth_map"}),
                 options={"profile": profile, "ramp_size": ramp_size if profile == "ramp" else 0,
                          "t_max": t_max, "monotone": bool(monotone), "fresnel": bool(fresnel),
@@ -477,7 +477,7 @@ def _gl(t) -> GLNeeds:
                    nearest_depth_ties=o["filtering"] == "nearest")
 
 
-PAINTED = register(TermKind(
+PAINTED = TermKind(
     name="painted_maps",
     summary="depth-map transmission whose thickness and colour are modulated per atlas texel by "
             "fitted density and tint maps (one pair per layer)",
@@ -491,4 +491,4 @@ PAINTED = register(TermKind(
                help="smoothness weight of the maps' texel differences"),
     ),
     build=painted_term, tables=_tables, shader=_shader, engine=_engine, gl=_gl, off=_off,
-    nest={"transmission": Nesting(_from_transmission)}))
+    nest={"transmission": Nesting(_from_transmission)})

@@ -35,7 +35,7 @@ from .model import SHADOW_BIAS, Prior, front_visibility
 from .profiles import ENGINES, kernel_profile, kernel_profile_blocks
 from .ramps import lut2d_lookup
 from .tables import table_of
-from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind, register
+from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind
 
 __all__ = ["BurleyProfileLUT", "GaussiansProfileLUT", "GridLUT", "preintegrated_term",
            "penner_lut", "LUT_KINDS", "PREINTEGRATED"]
@@ -140,7 +140,7 @@ def preintegrated_term(lut: str = "profile", kernel: str = "burley", n_gauss: in
         return sh.mask * d / jnp.pi * sh.irradiance * vis
 
     passes = {"curvature"} | ({"shadow_map"} if shadows else set())
-    return Term(kind="preintegrated", name=name, params=cons,
+    return Term(spec=PREINTEGRATED, name=name, params=cons,
                 init=lambda prior: _guess(prior, lut, kernel, n_gauss, grid, kappa_max),
                 render=render, prepare=lambda p, buffers: table_of_params(p),
                 passes=frozenset(passes), linear=lut == "grid",
@@ -242,7 +242,7 @@ def _from_lambert(term: Term, parent: Term, p) -> GridLUT | BurleyProfileLUT | G
                                jnp.full((n, 3), 1.0 / n, jnp.float32))
 
 
-PREINTEGRATED = register(TermKind(
+PREINTEGRATED = TermKind(
     name="preintegrated", summary="pre-integrated skin: a LUT over (n·l, curvature) from a profile",
     source="Penner & Borshukov, GPU Pro 2 (2011)",
     options=(
@@ -260,4 +260,4 @@ PREINTEGRATED = register(TermKind(
     nest={"lambert": Nesting(_from_lambert, exact=False, note=(
         "the table is sampled bilinearly in n.l: exact only with a texel at n.l = 0 (an odd "
         "count) and, for a profile, up to its vanishing width; otherwise off within the texel "
-        "interval around the terminator"))}))
+        "interval around the terminator"))})

@@ -13,8 +13,10 @@ prior_from_scene`) sets scene-scale defaults (ramp thickness range, curvature ra
 recorded in ``model.options`` so that ``make_model(name, **model.options)`` rebuilds the same
 model without a prior. Unknown options and bad values are errors naming them.
 
-Adding a model: register its term kind(s) in their own module (see docs/architecture.md), import
-the module below, and add one :class:`ModelSpec` to :data:`MODELS`.
+The term kinds by name, :data:`KINDS`, are built here from the kind modules' constants (nothing
+registers itself on import). Adding a model: its term kind(s) in their own module (see
+docs/architecture.md), the module imported below with its constant in :data:`KINDS`, and one
+:class:`ModelSpec` in :data:`MODELS`.
 """
 
 from __future__ import annotations
@@ -22,8 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-# every built-in term kind registers itself on import
-from . import (  # noqa: F401
+from . import (
     depthmap,
     diffuse,
     filament,
@@ -42,11 +43,33 @@ from . import (  # noqa: F401
     viewlut,
 )
 from .model import Model, Prior
-from .term import Option, kind
+from .term import Option, TermKind
 
-__all__ = ["Use", "ModelSpec", "Candidate", "MODELS", "MODEL_NAMES", "make_model",
+__all__ = ["KINDS", "kind", "kinds", "parent_model", "Use", "ModelSpec", "Candidate", "MODELS", "MODEL_NAMES", "make_model",
            "model_options", "parse_model_options", "option_strings", "candidate_specs",
            "models_markdown", "spec"]
+
+
+#: every term kind by name, from the kind modules' constants (the one table; no import registers
+#: anything). Adding a kind: its module's constant here and its models in :data:`MODELS`.
+KINDS: dict[str, TermKind] = {k.name: k for k in (
+    diffuse.LAMBERT, diffuse.WRAP, depthmap.TRANSMISSION, viewlut.VLUT,
+    preintegrated.PREINTEGRATED, transmittance.TRANSMITTANCE, hdrp.HDRP_TRANSMISSION,
+    localthickness.LOCALTHICKNESS, filament.FILAMENT, twosided.TWOSIDED, tsd.TSD,
+    tsd_tsm.TSD_TSM, ssss.SSSS, learned.LEARNED, marched.MARCHED, painted.PAINTED, fog.FOG,
+)}
+
+
+def kind(name: str) -> TermKind:
+    """The kind ``name``; ``ValueError`` for an unknown one (never a silent default)."""
+    if name not in KINDS:
+        raise ValueError(f"term kind: unknown kind {name!r}; known: {', '.join(sorted(KINDS))}.")
+    return KINDS[name]
+
+
+def kinds() -> dict[str, TermKind]:
+    """Every term kind by name (a copy of :data:`KINDS`)."""
+    return dict(KINDS)
 
 
 @dataclass(frozen=True)
@@ -375,3 +398,14 @@ def models_markdown() -> str:
         opts = ", ".join(f"`{o.describe()}`" for o in m.options().values())
         rows.append(f"| `{m.name}` | {m.summary} | {terms} | {opts} |")
     return "\n".join(rows) + "\n"
+
+
+def parent_model(model: Model, prior: Prior | None = None) -> Model | None:
+    """The registry's parent of ``model`` (built with options derived from the model's), or None
+    for a root (Lambert, the fog) or a model the registry does not name."""
+    spec = MODELS.get(model.name)
+    if spec is None or spec.parent is None:
+        return None
+    opts = {k: model.options.get(k, o.default) for k, o in spec.options().items()}
+    name, popts = spec.parent(opts)
+    return make_model(name, prior, **popts)

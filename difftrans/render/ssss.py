@@ -71,7 +71,7 @@ from .model import SHADOW_BIAS, Prior, screen_visibility
 from .numerics import safe_div
 from .profiles import burley_d_from_variance, profile_settings, rounded
 from .separable import BURLEY_GAUSS_SIGMAS, BURLEY_GAUSS_WEIGHTS
-from .term import GLNeeds, GLPost, Nesting, Option, Param, Term, TermKind, register
+from .term import GLNeeds, GLPost, Nesting, Option, Param, Term, TermKind
 
 __all__ = ["GaussiansSSSS", "BurleySSSS", "ssss_term", "tap_offsets", "tap_areas", "tap_cells",
            "kernel_weights", "step_map", "blur_pass", "ssss_blur", "deon_burley_d", "PROFILES",
@@ -299,7 +299,7 @@ def ssss_term(profile: str = "gaussians", taps: int = 17, correction: float = 1.
         return ssss_blur(image, buffers.screen, aux["weights"], offsets, p.width[0], correction,
                          aux["step"])
 
-    return Term(kind="ssss", name=name, params=cons, init=lambda prior: _guess(prior, profile, taps),
+    return Term(spec=SSSS, name=name, params=cons, init=lambda prior: _guess(prior, profile, taps),
                 render=render, prepare=prepare, post=post,
                 passes=frozenset({"shadow_map"} if shadows else set()),
                 options={"profile": profile, "taps": taps, "correction": correction,
@@ -500,7 +500,7 @@ def _from_lambert(term: Term, parent: Term, p) -> GaussiansSSSS | BurleySSSS:
                          np.full(3, NEST_D), o["profile"], o["taps"])
 
 
-SSSS = register(TermKind(
+SSSS = TermKind(
     name="ssss", summary="separable screen-space SSS: the lit diffuse blurred by two 1D passes",
     source="Jimenez et al. 2015, Separable Subsurface Scattering (CGF); SeparableSSS.h",
     options=(
@@ -511,4 +511,4 @@ SSSS = register(TermKind(
         shadows_option(), BIAS_OPTION,
     ),
     build=ssss_term, shader=_shader, engine=_engine, gl=_gl,
-    nest={"lambert": Nesting(_from_lambert)}))
+    nest={"lambert": Nesting(_from_lambert)})

@@ -1,11 +1,12 @@
-"""What a shading term is, and the registry of term kinds: the unit of extension.
+"""What a shading term and a term kind are: the unit of extension.
 
 A **term kind** (``lambert``, ``wrap``, ``transmission``, …) is declared once, in the module that
-implements it, as a :class:`TermKind` passed to :func:`register`: its options (typed, with ranges
-and defaults, :class:`Option`), a factory that builds a :class:`Term` from validated options, and
-its export hooks (shader emitter, lookup tables, engine mapping, what the GL check binds).
-Nothing outside this registry dispatches on a kind's name: export, bench, study and the GL check
-ask ``term.spec`` for its hooks, and an unknown kind is an error.
+implements it, as a :class:`TermKind` constant: its options (typed, with ranges and defaults,
+:class:`Option`), a factory that builds a :class:`Term` from validated options, and its export
+hooks (shader emitter, lookup tables, engine mapping, what the GL check binds). The table of kinds
+by name is :data:`difftrans.render.registry.KINDS`, built from those constants (no registration
+on import). A term carries its kind (:attr:`Term.spec`), so nothing outside the kind dispatches on
+a kind's name: export, bench, study and the GL check ask ``term.spec`` for its hooks.
 
 A **term** is one configured instance, a record of pure functions in the manner of optax's
 ``GradientTransformation``:
@@ -48,8 +49,7 @@ import jax.numpy as jnp
 
 from .constraints import Constraint
 
-__all__ = ["Option", "Axis", "Param", "GLPost", "GLNeeds", "Nesting", "Term", "TermKind", "register",
-           "kind", "kinds", "KINDS", "freeze"]
+__all__ = ["Option", "Axis", "Param", "GLPost", "GLNeeds", "Nesting", "Term", "TermKind", "freeze"]
 
 _TYPES = ("int", "float", "bool", "str", "int_pair")
 
@@ -252,7 +252,8 @@ def freeze(v):
 class Term:
     """One configured shading term (see the module docstring)."""
 
-    kind: str
+    #: the term's kind (its options and hooks); ``kind`` is its name
+    spec: TermKind
     name: str
     params: Any  # NamedTuple of Param
     init: Callable
@@ -288,9 +289,9 @@ class Term:
         return self.light_cache(buffers, light)
 
     @property
-    def spec(self) -> TermKind:
-        """The registered kind (its hooks)."""
-        return kind(self.kind)
+    def kind(self) -> str:
+        """The kind's name (part of the term's identity)."""
+        return self.spec.name
 
     @property
     def constraints(self):
@@ -411,34 +412,6 @@ class TermKind:
         """A term of this kind from (possibly partial) options."""
         settings = self.resolve(options, prior)
         term = self.build(name=name or self.name, **settings)
-        if term.kind != self.name:
+        if term.spec is not self:
             raise ValueError(f"term kind {self.name}: its factory built a {term.kind!r} term.")
         return dataclasses.replace(term, settings=settings)
-
-
-KINDS: dict[str, TermKind] = {}
-
-
-def register(spec: TermKind) -> TermKind:
-    """Add a term kind to the registry (once per name)."""
-    if spec.name in KINDS and KINDS[spec.name] is not spec:
-        raise ValueError(f"term kind {spec.name!r} is already registered.")
-    KINDS[spec.name] = spec
-    return spec
-
-
-def kind(name: str) -> TermKind:
-    """The registered kind ``name``; ``ValueError`` for an unknown one (never a silent default)."""
-    if name not in KINDS:
-        from . import registry  # noqa: F401  (imports and so registers every built-in kind)
-    if name not in KINDS:
-        raise ValueError(f"term kind: unknown kind {name!r}; registered: {', '.join(sorted(KINDS))}.")
-    return KINDS[name]
-
-
-def kinds() -> dict[str, TermKind]:
-    """Every registered kind (the built-in ones imported)."""
-    from . import registry  # noqa: F401
-
-    return dict(KINDS)
-

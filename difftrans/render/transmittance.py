@@ -44,7 +44,7 @@ from .diffuse import albedo_guess
 from .model import SHADOW_BIAS, Prior
 from .numerics import saturate
 from .profiles import rounded, searchlight_scale
-from .term import GLNeeds, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Option, Param, Term, TermKind
 
 __all__ = ["SkinTransmittance", "FittedTransmittance", "transmittance_term", "jimenez_profile",
            "jimenez_thickness", "transmittance_curve", "DEON_VARIANCES", "DEON_WEIGHTS", "PROFILES",
@@ -150,7 +150,7 @@ def transmittance_term(profile: str = "skin", width: float = 3.0, boost: float =
         back = saturate(boost - sh.n_dot_l)
         return sh.mask * jimenez_profile(weights, d) * back * sh.irradiance / jnp.pi
 
-    return Term(kind="transmittance", name=name, params=cons,
+    return Term(spec=TRANSMITTANCE, name=name, params=cons,
                 init=lambda prior: _init(prior, profile), render=render,
                 passes=frozenset({"depth_map"}),
                 options={"profile": profile, "width": float(width), "boost": float(boost),
@@ -309,7 +309,7 @@ def _off(term: Term, prior: Prior):
     return p._replace(weights=jnp.zeros_like(p.weights))
 
 
-TRANSMITTANCE = register(TermKind(
+TRANSMITTANCE = TermKind(
     name="transmittance",
     summary="transmittance through shadow-map thickness, sum-of-Gaussians profile × "
             "saturate(0.3 − n·l)",
@@ -325,4 +325,4 @@ TRANSMITTANCE = register(TermKind(
                help="lookup point moved into the surface, mm"),
         Option("filtering", "bilinear", "str", choices=FILTERS, help="depth-map taps"),
     ),
-    build=transmittance_term, shader=_shader, engine=_engine, gl=_gl, off=_off))
+    build=transmittance_term, shader=_shader, engine=_engine, gl=_gl, off=_off)

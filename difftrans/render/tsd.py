@@ -44,7 +44,7 @@ from .numerics import dot, safe_div
 from .profiles import kernel_profile, kernel_profile_blocks, rounded
 from .sampling import bilinear, uv_to_texel
 from .separable import MAX_RADIUS, RADIUS_SIGMAS, blur_kernel
-from .term import GLNeeds, Nesting, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Nesting, Option, Param, Term, TermKind
 
 __all__ = ["GaussTSD", "GaussiansTSD", "BurleyTSD", "tsd_term", "texel_irradiance",
            "prepare_blur", "blur_texture", "shade_light_map", "shader_lookup", "shader_passes",
@@ -239,7 +239,7 @@ def tsd_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stretch:
         return g if mix else g._replace(mix=jnp.zeros((0,), jnp.float32))
 
     passes = {"uv"} | ({"shadow_map"} if shadows else set())
-    return Term(kind="tsd", name=name, params=cons, init=init, render=render, prepare=prepare,
+    return Term(spec=TSD, name=name, params=cons, init=init, render=render, prepare=prepare,
                 passes=frozenset(passes),
                 options={"kernel": kernel, "n_gauss": n_gauss if kernel == "gaussians" else 0,
                          "mix": mix, "stretch": stretch, "edge": edge, "shadows": shadows,
@@ -465,7 +465,7 @@ def _from_lambert(term: Term, parent: Term, p) -> GaussTSD | GaussiansTSD | Burl
                         jnp.full((n, 3), 1.0 / n, jnp.float32), off)
 
 
-TSD = register(TermKind(
+TSD = TermKind(
     name="tsd", summary="texture-space diffusion: the light map blurred in UV space, per-channel widths",
     source="Borshukov & Lewis 2003; Green, GDC 2004; d'Eon & Luebke, GPU Gems 3 ch. 14",
     options=(
@@ -480,4 +480,4 @@ TSD = register(TermKind(
     build=tsd_term, shader=_shader, engine=_engine, gl=_gl,
     nest={"lambert": Nesting(_from_lambert, exact=False, note=(
         "exact with the mix on (mix = 1, the sharp share); without it the light map is Lambert "
-        "at the atlas texels, dilated and resampled bilinearly at the pixels' uv"))}))
+        "at the atlas texels, dilated and resampled bilinearly at the pixels' uv"))})

@@ -62,7 +62,7 @@ from .nesting import NestError
 from .numerics import saturate
 from .profiles import error, field, rounded
 from .sampling import bilinear, nearest, uv_to_texel
-from .term import GLNeeds, Nesting, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Nesting, Option, Param, Term, TermKind
 from .tsd import (
     EDGES,
     TSD,
@@ -211,7 +211,7 @@ def tsd_tsm_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stre
         return front + sh.mask * (p.albedo / jnp.pi) * trans
 
     options = dict(inner.options) | {"trans_bias": trans_bias}
-    return Term(kind="tsd_tsm", name=name, params=cons, init=lambda prior: _guess(prior, inner, kernel),
+    return Term(spec=TSD_TSM, name=name, params=cons, init=lambda prior: _guess(prior, inner, kernel),
                 render=render, prepare=prepare, passes=inner.passes | {"depth_map"}, options=options)
 
 
@@ -396,7 +396,7 @@ def _from_tsd(term: Term, parent: Term, p) -> GaussTSM | GaussiansTSM:
         *p, jnp.zeros(3, jnp.float32), jnp.full((3,), NEST_FALLOFF, jnp.float32))
 
 
-TSD_TSM = register(TermKind(
+TSD_TSM = TermKind(
     name="tsd_tsm",
     summary="texture-space diffusion + translucent shadow map: light entering on the lit side "
             "carried through the depth map and diffused in texture space",
@@ -410,4 +410,4 @@ TSD_TSM = register(TermKind(
              Option("trans_bias", SHADOW_BIAS, "float", lo=0.0, hi=100.0,
                     help="depth-map bias of the thickness, mm")),
     build=tsd_tsm_term, shader=_shader, engine=_engine, gl=_gl,
-    nest={"tsd": Nesting(_from_tsd)}))
+    nest={"tsd": Nesting(_from_tsd)})

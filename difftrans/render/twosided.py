@@ -40,7 +40,7 @@ from .diffuse import ALBEDO, BIAS_OPTION, albedo_guess, shadows_option
 from .model import SHADOW_BIAS, Prior, front_visibility
 from .numerics import dot, saturate
 from .profiles import engine_block, error, field, rounded
-from .term import GLNeeds, Nesting, Option, Param, Term, TermKind, register
+from .term import GLNeeds, Nesting, Option, Param, Term, TermKind
 
 __all__ = ["TwoSidedParams", "twosided_term", "wrap_lobes", "ggx_lobe", "LOBES", "TWOSIDED",
            "UNREAL_WRAP", "UNREAL_LOBE_ALPHA"]
@@ -109,7 +109,7 @@ def twosided_term(lobe: str = "ggx", lobe_alpha: float = UNREAL_LOBE_ALPHA, shad
         out = p.albedo / jnp.pi * front * vis + p.transmission * back * scatter
         return sh.mask * out * sh.irradiance
 
-    return Term(kind="twosided", name=name, params=cons, init=_guess, render=render,
+    return Term(spec=TWOSIDED, name=name, params=cons, init=_guess, render=render,
                 passes=frozenset({"shadow_map"} if shadows else set()),
                 options={"lobe": lobe, "lobe_alpha": lobe_alpha if lobe == "ggx" else 0.0,
                          "shadows": shadows, "bias": bias})
@@ -263,7 +263,7 @@ def _from_wrap(term: Term, parent: Term, p) -> TwoSidedParams:
     return TwoSidedParams(albedo, wrap, jnp.zeros(3, jnp.float32))
 
 
-TWOSIDED = register(TermKind(
+TWOSIDED = TermKind(
     name="twosided",
     summary="two-sided wrap: per-channel wrap on the lit side, a transmission colour wrapping "
             "through from behind",
@@ -279,4 +279,4 @@ TWOSIDED = register(TermKind(
     nest={"wrap": Nesting(_from_wrap, exact=False, note=(
         "exact from the energy-normalised wrap (the two-sided front lobe); from the plain wrap "
         "variant only where albedo (1 + w) <= 1 (the albedo is clipped to 1 beyond), from a baked "
-        "ramp through a fitted line"))}))
+        "ramp through a fitted line"))})

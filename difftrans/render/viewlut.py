@@ -88,7 +88,7 @@ from .model import SHADOW_BIAS, Prior, front_visibility
 from .numerics import dot
 from .ramps import lut2d_lookup, ramp_lookup
 from .tables import table_of
-from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind, register
+from .term import Axis, GLNeeds, Nesting, Option, Param, Term, TermKind
 
 __all__ = ["VLutTable", "VLutPoly", "VL_FORMS", "vlut_term", "lut3d_lookup", "bernstein_basis",
            "smoothness_penalty", "smoothness_residuals", "table_axes", "lut_from_model", "VLUT"]
@@ -294,7 +294,7 @@ def vlut_term(table_size: tuple[int, int] = (16, 8), slices: int = 0,
             return smoothness_residuals(table_of_params(p), weights)
 
     passes = ({"shadow_map"} if shadows else set()) | ({"depth_map"} if slices else set())
-    return Term(kind="vlut", name=name, params=params, init=init, render=render,
+    return Term(spec=VLUT, name=name, params=params, init=init, render=render,
                 prepare=lambda p, buffers: table_of_params(p), penalty=penalty,
                 passes=frozenset(passes), options=options, linear=True)
 
@@ -525,7 +525,7 @@ def _engine(t, p):
 
 _WEIGHT = {"lo": 0.0, "hi": 1e8}
 
-VLUT = register(TermKind(
+VLUT = TermKind(
     name="vlut",
     summary="a fitted lookup table T(n·l, v·l[, thickness]) per channel, smoothness-regularised",
     source="Penner & Borshukov, GPU Pro 2 (2011) LUT with a v·l axis (the forward lobe of "
@@ -550,4 +550,4 @@ VLUT = register(TermKind(
     nest={"wrap": Nesting(_from_wrap, exact=False, note=(
         "the table is sampled bilinearly in n.l, so the wrap function's kink at n.l = -w is cut "
         "across the texel interval around it (exact only when a texel sits on it, e.g. w = 0 "
-        "with an odd n.l count)"))}))
+        "with an odd n.l count)"))})

@@ -11,7 +11,9 @@ import os
 
 import numpy as np
 
-__all__ = ["make_charts", "CHARTS", "pareto_front"]
+from .report import claim_summary, cost_table, pareto_front
+
+__all__ = ["make_charts", "CHARTS"]
 
 CHARTS = ("claim_look.png", "family_look.png", "oracle_gap.png", "speed_accuracy.png",
           "direction_look.png", "sensitivity.png", "thickness_error.png", "shadowmap.png",
@@ -66,23 +68,9 @@ def _chart(experiment: str, title: str):
     return wrap
 
 
-def pareto_front(x, y) -> np.ndarray:
-    """Indices of the points not dominated in (lower x, lower y), sorted by x."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    order = np.argsort(x, kind="stable")
-    front, best = [], np.inf
-    for i in order:
-        if y[i] < best:
-            front.append(i)
-            best = y[i]
-    return np.asarray(front, int)
-
-
 @_chart("claim", "best look per case")
 def claim_chart(d, plt, path, table):
     """Per case: the best trick's look with its interval, the ceiling, the input ceiling."""
-    from .report import claim_summary
-
     s = claim_summary(table)
     if not s:
         return _empty(path, "best look per case")
@@ -141,13 +129,11 @@ def oracle_chart(d, plt, path, table):
 def speed_chart(table, path):
     """Per case (up to 12): tricks (JAX ms at the cost resolution vs debiased error), the Pareto
     frontier, and Mitsuba's spp sweep on the same axes."""
-    from .report import _cost_of
-
     c = _rows(table, "claim")
     m = _rows(table, "mitsuba")
     if c is None or c.empty:
         return _empty(path, "speed vs accuracy")
-    cost = _cost_of(table)
+    cost = cost_table(table)
     cases = list(dict.fromkeys(c["case"]))[:12]
     n = len(cases)
     cols = min(4, n)

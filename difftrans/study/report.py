@@ -16,7 +16,7 @@ from datetime import date
 
 import numpy as np
 
-__all__ = ["write_table", "write_results_md", "claim_summary", "conclusion", "frontier",
+__all__ = ["write_table", "write_results_md", "claim_summary", "cost_table", "pareto_front", "conclusion", "frontier",
            "moonshot", "THRESHOLD"]
 
 #: the claim: 90 % of the look
@@ -63,7 +63,19 @@ def _rows(table, experiment):
     return table[table["experiment"] == experiment]
 
 
-def _cost_of(table) -> dict:
+def pareto_front(x, y) -> np.ndarray:
+    """Indices of the points not dominated in (lower x, lower y), sorted by x."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    order = np.argsort(x, kind="stable")
+    front, best = [], np.inf
+    for i in order:
+        if y[i] < best:
+            front.append(i)
+            best = y[i]
+    return np.asarray(front, int)
+
+
+def cost_table(table) -> dict:
     """{(scene, model): {"jax_ms", "glsl_ms", "res"}} from the cost rows."""
     c = _rows(table, "cost")
     out = {}
@@ -82,7 +94,7 @@ def claim_summary(table) -> list[dict]:
     c = _rows(table, "claim")
     if c is None or c.empty:
         return []
-    cost = _cost_of(table)
+    cost = cost_table(table)
     ic = _rows(table, "input_ceiling")
     orc = _rows(table, "oracle")
     out = []
@@ -237,13 +249,11 @@ def frontier(table) -> list[dict]:
     Mitsuba's debiased error falls as 1/√spp (it is unbiased: its error is its noise), so the
     equal-error spp is interpolated in log-log between the sweep's points and extrapolated past
     its largest spp with E² ∝ 1/spp; its time is linear in spp."""
-    from .charts import pareto_front
-
     c = _rows(table, "claim")
     m = _rows(table, "mitsuba")
     if c is None or c.empty:
         return []
-    cost = _cost_of(table)
+    cost = cost_table(table)
     out = []
     for case, sub in c.groupby("case", sort=False):
         t = sub[sub["role"].isin(["candidate", "baseline"])].copy()
@@ -381,7 +391,7 @@ def _family_lines(table) -> list[str]:
     if c is None or c.empty:
         return ["(no rows)"]
     c = c[c["role"].isin(["candidate", "baseline"])]
-    cost = _cost_of(table)
+    cost = cost_table(table)
     c = c.assign(jax_ms=[cost.get((s, m), {}).get("jax_ms", np.nan) for s, m in zip(c["scene"], c["model"],
                                                                                    strict=True)],
                  reach=c["look_lo"].astype(float) >= THRESHOLD)
@@ -413,7 +423,7 @@ def _oracle_case_lines(table) -> list[str]:
     o = _rows(table, "oracle")
     if o is None or o.empty:
         return []
-    cost = _cost_of(table)
+    cost = cost_table(table)
     lines = ["Per case (each family's best cross-validated candidate; JAX ms per frame from the cost "
              "rows):", "", "| case | family | model | cv look [90 % CI] | oracle look [90 % CI] | gap | JAX ms |",
              "|" + "---|" * 7]

@@ -16,7 +16,8 @@ import os
 
 import jax
 
-from tests.configs import EXPORT
+from difftrans.render.registry import MODELS
+from tests.configs import EXPORT, EXPORT_PER_MODEL
 from tests.scenes import tiny
 
 RES = (32, 32)
@@ -25,9 +26,28 @@ PASS_KW = {"shadow_resolution": 64, "uv_resolution": 64, "backdrop_spp": 4}
 #: label -> (model name, options): every exported code path (the shared registry, tests/configs.py)
 CONFIGS = EXPORT
 
-#: configurations also checked under a spot and a directional light (with specular)
-LIGHT_KIND_CONFIGS = ("lambert", "wrap_baked", "depthmap_exp_fresnel", "tsd", "preintegrated",
-                      "tsd_tsm", "marched", "painted_layers")
+#: configurations also checked under a spot and a directional light (with specular): one per
+#: object model (tests/configs.py's EXPORT_PER_MODEL; a fog scene has its own light)
+LIGHT_KIND_CONFIGS = tuple(sorted(label for model, label in EXPORT_PER_MODEL.items()
+                                  if MODELS[model].scene_kind == "object"))
+
+
+def built(label: str):
+    """The configuration's model without a scene (the default prior): its structure only."""
+    from difftrans.render.registry import make_model
+
+    name, opts = CONFIGS[label]
+    return make_model(name, **opts)
+
+
+def labels_where(pred) -> list[str]:
+    """The export configurations whose model has a term for which ``pred(term)`` holds."""
+    return [k for k in CONFIGS if any(pred(t) for t in built(k).terms)]
+
+
+def has_tables(term) -> bool:
+    """The term exports lookup textures (a table hook, or a parameter with table axes)."""
+    return term.spec.tables is not None or any(f.axes for f in term.fields().values())
 
 
 def scene_for(label: str, kind: str = "point") -> str:

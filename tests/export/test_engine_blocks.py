@@ -15,11 +15,12 @@ from difftrans.export import engine_mapping, params_document_for, parse_params
 from difftrans.render import profiles as P
 from tests.export import export_fixtures as X
 
-#: the existing (pre-issue-14) models' configurations
-LABELS = ("lambert", "lambert_noshadow", "wrap", "wrap_energy_shadow", "wrap_baked", "depthmap_ramp",
-          "depthmap_ramp_nearest", "depthmap_exp_fresnel", "depthmap_burley", "depthmap_burley_exact",
-          "fog", "fog_ramp", "fog_ramp_add", "tsd", "tsd_gaussians_norm", "tsd_burley_none", "combined",
-          "preintegrated", "preintegrated_gaussians", "preintegrated_grid")
+#: the kinds whose engine hooks still return the older ad-hoc dicts instead of typed blocks
+#: (issue 27): their configurations are left out of the typed-layout test, and
+#: test_untyped_kinds_are_what_this_list_says fails once one of them is converted (so the list can
+#: only shrink). Every other configuration, a new kind's included, is checked.
+UNTYPED_KINDS = frozenset({"transmittance", "hdrp_transmission", "localthickness", "ssss"})
+LABELS = tuple(k for k in X.CONFIGS if not {t.kind for t in X.built(k).terms} & UNTYPED_KINDS)
 ENGINE_IDS = tuple(P.ENGINES)
 
 
@@ -67,6 +68,19 @@ def test_every_field_is_marked_and_every_gap_is_listed(docs, label):
         assert mat["exact"] == (all(f["exact"] for f in mat["fields"].values())
                                 and not mat["unmapped_terms"] and not mat["not_in_field_layout"])
         assert not any("overridable" in f for f in mat["fields"].values())
+
+
+def test_untyped_kinds_are_what_this_list_says():
+    """Each kind of UNTYPED_KINDS still writes a block without the typed layout (``engine`` and
+    ``fields``), so the list is the known gap and nothing more."""
+    seen = set()
+    for label in X.CONFIGS:
+        lp = X.loaded(label)
+        kinds = {t.name: t.kind for t in lp.model.terms}
+        for _, term, blk in _blocks(engine_mapping(lp)):
+            if "engine" not in blk or "fields" not in blk:
+                seen.add(kinds[term])
+    assert seen == UNTYPED_KINDS
 
 
 def test_lambert_maps_exactly_everywhere(docs):

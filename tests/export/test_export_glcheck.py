@@ -26,9 +26,7 @@ moderngl = pytest.importorskip("moderngl")
 pytestmark = pytest.mark.skipif(not gl_available()[0], reason="no headless EGL/GL 3.3 driver")
 
 TOL = 1e-4
-HAS_TABLES = {"wrap_baked", "depthmap_ramp", "depthmap_ramp_nearest", "fog_ramp", "fog_ramp_add",
-              "combined", "preintegrated", "preintegrated_gaussians", "preintegrated_grid"}
-HAS_TABLES |= {"lut", "lut_monotone", "lut_poly", "lut_thick", "lut_thick_poly"}
+HAS_TABLES = set(X.labels_where(X.has_tables))
 CASES = ([(label, "point", "exr") for label in X.CONFIGS]
          + [(label, "point", "png") for label in X.CONFIGS if label in HAS_TABLES]
          + [(label, kind, "exr") for label in X.LIGHT_KIND_CONFIGS for kind in ("spot", "directional")])
@@ -71,8 +69,7 @@ def test_gl_check_detects_a_wrong_constant():
     assert np.abs(r.gl - ref).max() / ref.max() > 10 * TOL  # ... and not those of others
 
 
-@pytest.mark.parametrize("label", ["tsd", "tsd_gaussians_norm", "tsd_burley_none", "combined",
-                                   "tsd_tsm_gaussians"])
+@pytest.mark.parametrize("label", X.labels_where(lambda t: t.spec.gl(t).texture_space))
 def test_tsd_blur_passes_in_gl(label):
     """The exported texture-space passes as GL passes: texel irradiance and the separable blur
     reproduce the NumPy reference of the taps; the whole chain stays close to JAX (the fitted

@@ -22,13 +22,8 @@ from difftrans.export import (  # noqa: E402
 from difftrans.export.textures import PNG16_MAX  # noqa: E402
 from tests.export import export_fixtures as X  # noqa: E402
 
-LABELS = ["lambert", "wrap", "wrap_baked", "depthmap_ramp", "depthmap_exp_fresnel", "fog_ramp",
-          "fog_ramp_add", "fog", "tsd", "combined", "preintegrated", "preintegrated_gaussians",
-          "preintegrated_grid"]
-# the view-dependent table: fitted 2D, computed (poly) 2D, fitted 3D atlas, computed 3D atlas
-LABELS += ["lut", "lut_poly", "lut_thick", "lut_thick_poly"]
-# Filament (map thickness), two-sided wrap, TSD with translucent shadow maps (two Gaussians)
-LABELS += ["filament_map", "twosided", "tsd_tsm_gaussians"]
+#: every export configuration
+LABELS = list(X.CONFIGS)
 
 
 @pytest.mark.parametrize("label", LABELS)

@@ -118,8 +118,12 @@ def test_validator_rejects_broken_code(tmp_path):
 _CONST = re.compile(r"const (?:vec3|float3) (DT_[A-Z0-9_]+) = (?:vec3|float3)\(([^)]*)\);")
 
 
-@pytest.mark.parametrize("label", ["wrap", "depthmap_exp_fresnel", "depthmap_burley", "fog", "tsd",
-                                   "tsd_gaussians_norm", "combined", "preintegrated"])
+def _inlines_colours(term) -> bool:
+    """The term has an RGB parameter that is not a table (the shader inlines it as a constant)."""
+    return any(tuple(f.shape) == (3,) and not f.axes for f in term.fields().values())
+
+
+@pytest.mark.parametrize("label", X.labels_where(_inlines_colours))
 def test_inlined_constants_are_the_fitted_values(label):
     lp = X.loaded(label)
     for dialect in (GLSL, HLSL):

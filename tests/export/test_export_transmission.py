@@ -81,7 +81,7 @@ def test_godot_skin_mode_is_the_jimenez_profile_exactly():
     """Godot 4 (scene_forward shader, SSS_MODE_SKIN): scale = 8.25 / transmittance_depth,
     d = scale·|z| (metres), profile(d)·color.a·clamp(boost − N·L, 0, 1)/π; with a grey tint the
     mapped depth and boost reproduce the fitted transmittance at every thickness."""
-    lp, term = _loaded("transmittance_skin", translucency=[0.6], tint=[0.4, 0.4, 0.4])
+    lp, term = _loaded("transmittance", translucency=[0.6], tint=[0.4, 0.4, 0.4])
     eng = engine_mapping(lp)["engine"]["transmittance"]
     gd = eng["godot4_base_material"]
     assert gd["subsurf_scatter_transmittance_depth"]["exact"]

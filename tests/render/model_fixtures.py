@@ -55,6 +55,20 @@ def make(config: str, prior: Prior = PRIOR):
     return make_model(name, prior, **opts)
 
 
+def one_per_constraint() -> list[str]:
+    """The first configuration holding each kind of constraint (random_init itself is
+    model-independent): its class and options (a unit monotone ramp, a Positive floor, …), and
+    an empty (switched-off) leaf."""
+    first = {}
+    for label in CONFIGS:
+        m = make(label)
+        for t in m.terms:
+            for f in t.fields().values():
+                key = repr(f.constraint) if 0 not in tuple(f.shape) else "empty"
+                first.setdefault(key, label)
+    return sorted(set(first.values()))
+
+
 # ---------------------------------------------------------------------------------------------
 # small helpers
 # ---------------------------------------------------------------------------------------------

@@ -79,23 +79,6 @@ def test_thick_is_lambert_and_thin_back_light_is_the_subsurface_colour():
     np.testing.assert_allclose(img[mask], want[mask], rtol=1e-5)
 
 
-def test_render_lights_matches_loop_and_jit_matches_eager():
-    kinds = ("point", "spot", "directional", "point", "directional")
-    buf, lights = F.random_case(33, h=8, w=8, kind=kinds, n_lights=len(kinds))
-    m = F.make("filament_map")
-    p = F.params_of("filament_map", seed=3)
-    stack = jax.jit(m.render_lights)(p, buf, lights)
-    for i in range(len(kinds)):
-        li = F.light_index(lights, i)
-        one = F.render("filament_map", p, buf, li)
-        np.testing.assert_allclose(np.asarray(stack[i]), np.asarray(one), rtol=1e-4,
-                                   atol=1e-6 * float(jnp.max(one)))
-    b2, l2 = F.strip_passes(m, buf, F.light_index(lights, 0))
-    np.testing.assert_allclose(np.asarray(m(p, b2, l2)), np.asarray(F.render("filament_map", p, buf,
-                                                                              F.light_index(lights, 0))),
-                               rtol=1e-4, atol=1e-7)
-
-
 @pytest.mark.parametrize("config", ["filament", "filament_map"])
 def test_degenerate_inputs_are_finite(config):
     """Thickness 0 and 1 exactly (map: every sample at zero thickness, or beyond the range), the

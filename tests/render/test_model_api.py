@@ -12,98 +12,37 @@ from difftrans.materials import preset  # noqa: E402
 from difftrans.passes import PASSES  # noqa: E402
 from difftrans.render.constraints import Constraint, count_params  # noqa: E402
 from difftrans.render.model import Prior  # noqa: E402
-from difftrans.render.registry import MODEL_NAMES, make_model, model_options  # noqa: E402
+from difftrans.render.registry import MODEL_NAMES, MODELS, make_model, model_options  # noqa: E402
 from tests.render import model_fixtures as F  # noqa: E402
-
-EXPECTED_PASSES = {
-    "lambert": {"screen", "shadow_map"},
-    "wrap_energy_shadow": {"screen", "shadow_map"},
-    "wrap_baked": {"screen"},
-    "depthmap_ramp": {"screen", "depth_map"},
-    "depthmap_exp_fresnel": {"screen", "depth_map"},
-    "depthmap_burley_exact": {"screen", "exact"},
-    "fog": {"screen", "view_thickness", "backdrop"},
-    "fog_ramp": {"screen", "view_thickness", "backdrop"},
-    "fog_ramp_add": {"screen", "view_thickness", "backdrop"},
-    "tsd": {"screen", "uv", "shadow_map"},
-    "tsd_gaussians_norm": {"screen", "uv", "shadow_map"},
-    "tsd_burley_none": {"screen", "uv"},
-    "tsd_chart": {"screen", "uv"},
-    "combined": {"screen", "uv", "shadow_map", "depth_map"},
-    "preintegrated": {"screen", "curvature"},
-    "preintegrated_gaussians": {"screen", "curvature", "shadow_map"},
-    "preintegrated_grid": {"screen", "curvature"},
-    "lut_monotone": {"screen", "shadow_map"},
-    "lut_poly": {"screen"},
-    "lut_thick": {"screen", "depth_map"},
-    "ssss": {"screen", "shadow_map"},
-    "ssss_burley": {"screen"},
-    "transmittance_skin": {"screen", "shadow_map", "depth_map"},
-    "transmittance_fitted_nearest": {"screen", "depth_map"},
-    "transmittance_hdrp_thick": {"screen", "shadow_map", "depth_map", "local_thickness"},
-    "transmittance_hdrp_thin": {"screen", "local_thickness"},
-    "localthickness": {"screen", "shadow_map", "local_thickness"},
-    "localthickness_talk": {"screen", "shadow_map", "local_thickness"},
-    "filament": {"screen", "shadow_map"},
-    "filament_map": {"screen", "depth_map"},
-    "twosided": {"screen", "shadow_map"},
-    "tsd_tsm": {"screen", "uv", "shadow_map", "depth_map"},
-    "tsd_tsm_gaussians": {"screen", "uv", "depth_map"},
-    "learned": {"screen", "uv", "shadow_map", "depth_map", "curvature"},
-    "learned_small": {"screen", "uv", "depth_map", "curvature"},
-    "marched": {"screen", "shadow_map", "depth_map", "view_thickness"},
-    "marched_small": {"screen", "depth_map"},
-    "painted_layers": {"screen", "depth_map"},
-}
-
-# scalars: albedo/wrap 3 each, ramps K×3, N Gaussians: N variances + N×3 weights
-EXPECTED_N = {
-    "lambert": 3, "wrap_energy_shadow": 6, "wrap_baked": 9 * 3,
-    "depthmap_ramp": 6 + 8 * 3, "depthmap_exp_fresnel": 3 + 6, "depthmap_burley_exact": 6 + 6,
-    "fog": 6, "fog_ramp": 2 * 6 * 3, "fog_ramp_add": 5 * 3,
-    "tsd": 9, "tsd_gaussians_norm": 3 + 3 + 9 + 3, "tsd_burley_none": 6, "tsd_chart": 9, "combined": 9 + 8 * 3,
-    "preintegrated": 6, "preintegrated_gaussians": 3 + 2 + 6, "preintegrated_grid": 6 * 3 * 3,
-    # view-dependent tables: K_nl × K_vl (× slices) × 3; poly: K_nl × (degree + 1) × 3
-    "lut_monotone": 6 * 2 * 3, "lut_poly": 6 * 3 * 3, "lut_thick": 5 * 2 * 2 * 3,
-    # albedo, strength, falloff (or Burley d) per channel, one width
-    "ssss": 3 + 3 + 3 + 1, "ssss_burley": 3 + 3 + 3 + 1,
-    # front albedo (+ wrap); translucency + tint, or + 6x3 weights; HDRP tint, d, remap (min, max);
-    # Frostbite distortion, power, scale, ambient per channel (or one each + albedo)
-    "transmittance_skin": 3 + 1 + 3, "transmittance_fitted_nearest": 6 + 1 + 6 * 3,
-    "transmittance_hdrp_thick": 3 + 3 + 3 + 2, "transmittance_hdrp_thin": 3 + 3 + 3 + 2,
-    "localthickness": 3 + 4 * 3, "localthickness_talk": 6 + 4 + 3,
-    # Filament: baseColor, subsurfaceColor, power, thickness (or its range); two-sided: albedo,
-    # wrap, transmission colour; TSD + TSM: tsd's parameters + transmission and falloff per channel
-    "filament": 3 + 3 + 1 + 1, "filament_map": 3 + 3 + 1 + 1,
-    "twosided": 9,
-    "tsd_tsm": 9 + 6, "tsd_tsm_gaussians": 3 + 2 + 6 + 6,
-    # learned: F = 6 + 3K features, W units, D layers, (K + 3)·3 outputs, the falloff [3]
-    "learned": 18 * 32 + 32 + 32 * 32 + 32 + 32 * 21 + 21 + 3,
-    "learned_small": 12 * 4 + 4 + 4 * 15 + 15 + 3,
-    # marched: front albedo (+ wrap), sigma_t and albedo per channel (+ one g)
-    "marched": 3 + 3 + 3 + 1, "marched_small": 6 + 3 + 3,
-    # painted: wrap (6) + per layer a 4-texel ramp (12), a 3² density map (9) and tint map (27)
-    "painted_layers": 6 + 2 * (4 * 3 + 9 + 27),
-}
 
 
 def test_registry_names():
-    assert MODEL_NAMES == ("lambert", "wrap", "depthmap", "fog", "tsd", "combined", "preintegrated",
-                           "lut", "transmittance", "localthickness", "ssss", "filament",
-                           "twosided", "tsd_tsm", "learned", "marched", "painted")
-    assert set(EXPECTED_PASSES) == set(F.CONFIGS) == set(EXPECTED_N)
+    """Every model name is unique, has a spec under its own name and at least one test
+    configuration (the configurations come from tests/configs.py, the names from the registry)."""
+    assert len(set(MODEL_NAMES)) == len(MODEL_NAMES) and MODEL_NAMES
+    assert all(MODELS[n].name == n for n in MODEL_NAMES)
     assert {F.CONFIGS[c][0] for c in F.CONFIGS} == set(MODEL_NAMES)
+
+
+def _declared_size(model) -> int:
+    """Scalars declared by the terms' ``Param`` shapes (read without calling ``init``)."""
+    return sum(int(np.prod(f.shape, dtype=int)) for t in model.terms for f in t.fields().values())
 
 
 @pytest.mark.parametrize("config", list(F.CONFIGS))
 def test_declared_passes_and_parameter_count(config):
     m = F.make(config)
-    assert m.passes == frozenset(EXPECTED_PASSES[config])
-    assert m.passes <= PASSES
+    # the model's passes are the screen and its terms' (which pass each term really reads: test_model_grads'
+    # test_declared_passes_suffice), every one a pass the builder knows, the screen always
+    assert m.passes == frozenset({"screen"}).union(*(t.passes for t in m.terms))
+    assert "screen" in m.passes and m.passes <= PASSES
     init = m.init(F.PRIOR)
-    assert m.n_params(F.PRIOR) == count_params(init) == EXPECTED_N[config]
-    assert m.n_params() == EXPECTED_N[config]  # the default prior
-    assert sum(int(np.size(x)) for x in jax.tree.leaves(init)) == EXPECTED_N[config]
+    n = _declared_size(m)
+    assert n > 0
+    # the count from the declared shapes, from init's arrays and from the model agree
+    assert m.n_params(F.PRIOR) == count_params(init) == n
+    assert m.n_params() == n  # the default prior
+    assert sum(int(np.size(x)) for x in jax.tree.leaves(init)) == n
     # the constraints mirror the parameters leaf by leaf
     assert jax.tree.structure(m.constraints, is_leaf=lambda c: isinstance(c, Constraint)) == \
         jax.tree.structure(init)
@@ -166,10 +105,7 @@ def test_single_level_without_stretch_is_fine():
     assert m.terms[0].options["levels"] == 1
 
 
-# one configuration per kind of constraint (random_init itself is model-independent): Unit,
-# MonotoneIncreasing, MonotoneDecreasing (plain / unit), Simplex, Positive floors, an empty leaf
-@pytest.mark.parametrize("config", ["wrap_baked", "depthmap_ramp", "fog_ramp", "tsd_gaussians_norm",
-                                    "tsd_burley_none", "preintegrated_grid"])
+@pytest.mark.parametrize("config", F.one_per_constraint())
 def test_random_init_is_reproducible_and_valid(config):
     m = F.make(config)
     k = jax.random.key(42)
@@ -200,9 +136,15 @@ def test_models_built_from_different_priors_are_different_static_arguments():
     """The prior sets defaults (ramp span t_max, kappa_max) that change the traced function: two
     such models must not compare equal, or a jit cache keyed on the model reuses the wrong one."""
     small = Prior(preset("skin1"), radius=5.0, thickness_scale=10.0)
-    for name in ("preintegrated", "depthmap", "fog", "combined"):
+    scaled = []
+    for name in MODEL_NAMES:
         a, b = make_model(name, F.PRIOR), make_model(name, small)
-        assert a != b, name
+        # an option the prior scales and the model keeps (irrelevant ones are zeroed) must make
+        # the models differ; without one they are the same static argument
+        kept = any(ta.options != tb.options for ta, tb in zip(a.terms, b.terms, strict=True))
+        assert (a != b) == kept, name
+        scaled += [name] if kept else []
+    assert scaled, "no model keeps an option the prior sets: the check above tested nothing"
     a, b = make_model("preintegrated", F.PRIOR), make_model("preintegrated", small)
     assert a.terms[0].options["kappa_max"] != b.terms[0].options["kappa_max"]
     f = jax.jit(lambda model, x: x * model.terms[0].options["kappa_max"], static_argnums=0)

@@ -29,6 +29,7 @@ from difftrans.render.constraints import (  # noqa: E402
     to_unconstrained,
 )
 from difftrans.render.registry import make_model  # noqa: E402
+from tests.configs import PER_MODEL  # noqa: E402
 from tests.render import model_fixtures as F  # noqa: E402
 
 CONFIGS = list(F.CONFIGS)
@@ -65,12 +66,8 @@ def test_declared_passes_suffice(config, base):
             jax.eval_shape(m, F.params_of(config, seed=1), b0, l0)
 
 
-# one configuration per model (eager evaluation is slow to warm up; combined = tsd + depthmap)
-EAGER = ["lambert", "wrap_energy_shadow", "depthmap_burley_exact", "fog_ramp", "tsd_burley_none",
-         "preintegrated_grid", "marched", "marched_small"]
-
-
-@pytest.mark.parametrize("config", EAGER)
+# one configuration per model (eager evaluation is slow to warm up): tests/configs.py's PER_MODEL
+@pytest.mark.parametrize("config", sorted(PER_MODEL.values()))
 def test_jit_matches_eager(config, base):
     buf, li = base
     m = F.make(config)
@@ -85,8 +82,7 @@ def test_jit_matches_eager(config, base):
     np.testing.assert_allclose(np.asarray(eager), np.asarray(jitted), rtol=1e-4, atol=1e-6 * scale)
 
 
-@pytest.mark.parametrize("config", ["lambert", "depthmap_exp_fresnel", "fog_ramp",
-                                    "tsd_gaussians_norm", "preintegrated", "marched"])
+@pytest.mark.parametrize("config", sorted(PER_MODEL.values()))
 def test_render_lights_matches_loop(config):
     # 6 lights: one vectorised batch of LIGHT_BATCH (4) and a remainder of 2
     kinds = ("point", "spot", "directional") * 2
@@ -259,9 +255,9 @@ def test_finite_gradients_at_degenerate_inputs(config, base):
     assert all(np.all(np.asarray(x) == 0.0) for x in jax.tree.leaves(g))
 
 
-# every constraint class: Unit, Positive (with floors), MonotoneIncreasing, MonotoneDecreasing
-# (plain and unit), Simplex
-@pytest.mark.parametrize("config", ["wrap_baked", "depthmap_ramp", "fog_ramp", "tsd_gaussians_norm"])
+# every constraint class with its options (Unit, Positive floors, MonotoneIncreasing,
+# MonotoneDecreasing plain and unit, Simplex): the first configuration holding each
+@pytest.mark.parametrize("config", F.one_per_constraint())
 def test_finite_gradients_through_constraints_at_extreme_unconstrained_values(config, base):
     """The fitter's view: d image / d u through to_constrained, for u = ±30 (saturated
     softplus/sigmoid/softmax/cumprod)."""

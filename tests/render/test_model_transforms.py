@@ -62,7 +62,17 @@ def test_round_trip_forward_of_inverse(c):
         x = rng.normal(0, 10, SHAPE)
     np.testing.assert_allclose(np.asarray(c.forward(c.inverse(jnp.asarray(x, jnp.float32)))), x,
                                rtol=2e-4, atol=1e-5)
-    assert isinstance(c.describe(), str)
+
+
+def test_descriptions_state_each_range():
+    """A description names the constraint's own numbers, and two constraints that differ (other
+    than Real, the base class's range) are told apart."""
+    assert Bounded(-2.0, 5.0).describe() == "in (-2.0, 5.0)"
+    assert Positive(floor=1e-3).describe() == "> 0.001"
+    assert "≤ 1" in MonotoneDecreasing(unit=True).describe()
+    assert "≤ 1" not in MonotoneDecreasing().describe()
+    texts = [c.describe() for c in ALL if type(c) is not Constraint]
+    assert len(set(texts)) == len(texts)
 
 
 @settings(settings.get_profile("model"))

@@ -23,9 +23,8 @@ import pytest
 
 from difftrans.render.diffuse import RampParams, WrapParams
 from difftrans.render.model import Model, prior_from_scene
-from difftrans.render.nesting import is_exact, nest_params, nesting_notes, parent_model
-from difftrans.render.registry import MODELS, make_model
-from difftrans.render.term import kinds
+from difftrans.render.nesting import is_exact, nest_params, nesting_notes
+from difftrans.render.registry import MODELS, kinds, make_model, parent_model
 from tests.configs import CONFIGS
 from tests.render import model_fixtures as F
 

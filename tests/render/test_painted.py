@@ -22,14 +22,14 @@ import pytest
 from jax.test_util import check_grads
 
 from difftrans.render.model import Model, shade_inputs
-from difftrans.render.nesting import nest_params, nesting_notes, parent_model
+from difftrans.render.nesting import nest_params, nesting_notes
 from difftrans.render.painted import (
     INTERIOR,
     map_lookup,
     painted_term,
     smoothness_residuals,
 )
-from difftrans.render.registry import make_model
+from difftrans.render.registry import make_model, parent_model
 from tests.render import model_fixtures as F
 
 H = W = 12
@@ -299,32 +299,6 @@ def test_smoothness_penalty_is_the_hand_computed_finite_difference():
 # ---------------------------------------------------------------------------------------------
 # transformations, gradients, degenerate inputs
 # ---------------------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("label", ["ramp_layers", "exp_fresnel"])
-def test_jit_matches_eager(label, base):
-    buffers, light = base
-    m = _model(label)
-    p = m.random_init(jax.random.key(1), F.PRIOR, 0.4)
-    b2, l2 = F.strip_passes(m, buffers, light)
-    eager = np.asarray(m(p, b2, l2))
-    jitted = np.asarray(jax.jit(m.__call__)(p, buffers, light))
-    scale = np.abs(jitted).max()
-    assert scale > 0
-    np.testing.assert_allclose(eager, jitted, rtol=1e-4, atol=1e-6 * scale)
-
-
-def test_render_lights_matches_loop():
-    kinds = ("point", "spot", "directional") * 2
-    buffers, lights = F.random_case(43, h=8, w=8, kind=kinds, n_lights=len(kinds))
-    m = _model("ramp_layers")
-    p = m.random_init(jax.random.key(2), F.PRIOR, 0.4)
-    stack = np.asarray(jax.jit(m.render_lights)(p, buffers, lights))
-    one = jax.jit(m.__call__)
-    for i in range(len(kinds)):
-        want = np.asarray(one(p, buffers, F.light_index(lights, i)))
-        np.testing.assert_allclose(stack[i], want, rtol=1e-4, atol=1e-6 * np.abs(want).max())
-    assert np.abs(stack[0] - stack[1]).max() > 1e-4
 
 
 @pytest.mark.parametrize("label", ["ramp_layers", "exp_fresnel", "burley_layers_nearest"])

@@ -6,12 +6,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from difftrans.render import registry
-from difftrans.render.registry import MODEL_NAMES, make_model, models_markdown, parse_model_options
-from difftrans.render.term import kind, kinds
+from difftrans.render.registry import (
+    MODEL_NAMES,
+    kind,
+    kinds,
+    make_model,
+    models_markdown,
+    parse_model_options,
+)
 from tests.configs import EXPORT, RENDER
+from tests.render import model_fixtures as F
 
 
 def _kinds_of(configs) -> set[str]:
@@ -31,10 +39,33 @@ def test_every_kind_declares_its_hooks(name):
     assert k.summary and k.source and k.options
     assert k.shader is not None and k.engine is not None
     t = k.make()
-    assert t.kind == name and t.name == name
-    # shapes and constraints without calling init
-    assert set(t.fields()) == set(t.params._fields)
-    assert all(isinstance(s.shape, tuple) for s in t.fields().values())
+    assert t.kind == name and t.name == name and t.spec is k
+    # shapes without calling init: the declared shapes are those of init's arrays, field by field
+    init = t.init(F.PRIOR)
+    assert tuple(init._fields) == tuple(t.fields())
+    assert {f: tuple(p.shape) for f, p in t.fields().items()} == \
+        {f: tuple(np.shape(getattr(init, f))) for f in init._fields}
+
+
+def test_the_kind_table_holds_every_kind_the_render_package_declares():
+    """KINDS is written by hand in the registry: a kind module whose constant is left out of it
+    (or a second constant under a taken name) fails here, found by importing every module of
+    ``difftrans.render``, not from a list."""
+    import importlib
+    import pkgutil
+
+    import difftrans.render as R
+    from difftrans.render.term import TermKind
+
+    declared = {}
+    for info in pkgutil.iter_modules(R.__path__):
+        mod = importlib.import_module(f"difftrans.render.{info.name}")
+        for v in vars(mod).values():
+            if isinstance(v, TermKind):
+                declared.setdefault(v.name, set()).add(id(v))
+    assert all(len(ids) == 1 for ids in declared.values()), declared
+    assert set(declared) == set(kinds())
+    assert all(id(kinds()[n]) in ids for n, ids in declared.items())
 
 
 def test_unknown_kind_and_model_are_errors():

@@ -312,21 +312,6 @@ def test_model_applies_the_post_stage_to_the_lit_diffuse():
     np.testing.assert_allclose(img, want, rtol=1e-4, atol=1e-6 * want.max())
 
 
-def test_jit_eager_and_lights_batched_like_a_loop():
-    kinds = ("point", "spot", "directional") * 2  # a batch of LIGHT_BATCH and a remainder
-    buf, lights = F.random_case(22, h=8, w=8, kind=kinds, n_lights=len(kinds))
-    model = F.make("ssss")
-    p = F.params_of("ssss", seed=2)
-    stack = np.asarray(jax.jit(model.render_lights)(p, buf, lights))
-    for i in range(len(kinds)):
-        one = np.asarray(F.render("ssss", p, buf, F.light_index(lights, i)))
-        np.testing.assert_allclose(stack[i], one, rtol=1e-4, atol=1e-6 * np.abs(one).max())
-    li = F.light_index(lights, 0)
-    np.testing.assert_allclose(np.asarray(model(p, buf, li)), stack[0], rtol=1e-4,
-                               atol=1e-6 * np.abs(stack[0]).max())
-    assert np.abs(stack[0] - stack[1]).max() > 1e-4
-
-
 @pytest.mark.parametrize("profile", ["gaussians", "burley"])
 def test_degenerate_inputs_are_finite(profile):
     """Zero width (outside the constraint: the identity), an empty mask, a depth discontinuity of

@@ -68,7 +68,7 @@ def np_hdrp(buf, li, p, o):
     return s["mask"][..., None] * trans * back * e / np.pi
 
 
-JIMENEZ = ("transmittance_skin", "transmittance_fitted_nearest")
+JIMENEZ = ("transmittance", "transmittance_fitted_nearest")
 HDRP = ("transmittance_hdrp_thick", "transmittance_hdrp_thin")
 
 
@@ -98,7 +98,7 @@ def _back_only(config, buf, li, p):
 def test_jimenez_translucency_one_is_zero_thickness_and_boost_is_the_grazing_value():
     """translucency → 1 (d = 0): P = Σ w = the tint, at any thickness; with n·l = 0 (grazing)
     saturate(0.3 − n·l) = 0.3, and light exactly behind (n·l = −1) gives 1."""
-    config = "transmittance_skin"
+    config = "transmittance"
     buf, li = case(62, "point")
     p = F.params_of(config, seed=9)
     tint = np.array([0.7, 0.4, 0.2])

@@ -138,21 +138,6 @@ def test_light_entering_at_the_back_reaches_the_front_only_through_the_map():
     assert other["blocked"] > 0.5 * other["lit"] and other["moved"] == other["lit"], other
 
 
-def test_render_lights_matches_loop_and_jit_matches_eager():
-    kinds = ("point", "spot", "directional", "point", "directional")
-    buf, lights = F.random_case(53, h=8, w=8, kind=kinds, n_lights=len(kinds))
-    m = F.make("tsd_tsm_gaussians")
-    p = F.params_of("tsd_tsm_gaussians", seed=3)
-    stack = jax.jit(m.render_lights)(p, buf, lights)
-    for i in range(len(kinds)):
-        one = F.render("tsd_tsm_gaussians", p, buf, F.light_index(lights, i))
-        np.testing.assert_allclose(np.asarray(stack[i]), np.asarray(one), rtol=1e-4,
-                                   atol=1e-6 * float(jnp.max(one)))
-    b2, l2 = F.strip_passes(m, buf, F.light_index(lights, 0))
-    np.testing.assert_allclose(np.asarray(m(p, b2, l2)), np.asarray(stack[0]), rtol=1e-4,
-                               atol=1e-6 * float(jnp.max(stack[0])))
-
-
 @pytest.mark.parametrize("config", list(OPTS))
 def test_degenerate_inputs_are_finite(config):
     """Zero thickness where the map saw a surface (depth just short of far: gate 0), a map that

@@ -85,20 +85,6 @@ def test_limits_lambert_and_back_light():
     np.testing.assert_allclose(img[c, c], want, rtol=2e-3)
 
 
-def test_render_lights_matches_loop_and_jit_matches_eager():
-    kinds = ("point", "spot", "directional", "point", "directional")
-    buf, lights = F.random_case(43, h=8, w=8, kind=kinds, n_lights=len(kinds))
-    m = F.make("twosided")
-    p = F.params_of("twosided", seed=3)
-    stack = jax.jit(m.render_lights)(p, buf, lights)
-    for i in range(len(kinds)):
-        one = F.render("twosided", p, buf, F.light_index(lights, i))
-        np.testing.assert_allclose(np.asarray(stack[i]), np.asarray(one), rtol=1e-4,
-                                   atol=1e-6 * float(jnp.max(one)))
-    b2, l2 = F.strip_passes(m, buf, F.light_index(lights, 0))
-    np.testing.assert_allclose(np.asarray(m(p, b2, l2)), np.asarray(stack[0]), rtol=1e-4, atol=1e-7)
-
-
 def test_degenerate_inputs_are_finite():
     """Wrap 0 and 1, back light (n·l = −1), the lobe's peak (v·−l = 1), grazing light, an empty
     mask: finite images and gradients; the empty mask draws nothing."""
