@@ -23,6 +23,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import imageio
+from .errors import FieldError
 
 __all__ = ["cache_root", "make_key", "ImageCache", "ArrayCache"]
 
@@ -49,14 +50,14 @@ def cache_root() -> str:
     fix = ("set DIFFTRANS_CACHE to a folder you can write (it is created if missing), e.g. "
            "`export DIFFTRANS_CACHE=$HOME/.cache/difftrans`, or unset it")
     if os.path.exists(root) and not os.path.isdir(root):
-        raise ValueError(f"DIFFTRANS_CACHE: {source} is a file, not a folder; {fix}.")
+        raise FieldError("DIFFTRANS_CACHE", f"{source} is a file, not a folder; {fix}.")
     try:
         os.makedirs(root, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".tmp-probe-", dir=root)
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise ValueError(f"DIFFTRANS_CACHE: {source} cannot be used as the cache folder "
+        raise FieldError("DIFFTRANS_CACHE", f"{source} cannot be used as the cache folder "
                          f"({exc.strerror or exc}); {fix}.") from None
     _CHECKED.add(root)
     return root

@@ -23,6 +23,7 @@ from typing import Annotated
 import typer
 
 from . import defaults
+from .errors import FieldError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Fit real-time subsurface-scattering tricks to Mitsuba 3 ground truth.")
@@ -52,7 +53,7 @@ _LIGHT_TEXEL_BYTES, _UV_TEXEL_BYTES, _SAMPLE_BYTES = 20, 36, 80
 
 def _check_int(flag: str, value: int, lo: int, hi: int, what: str = "") -> int:
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ValueError(f"{flag}: {value!r} is out of range; use a whole number from {lo} to "
+        raise FieldError(flag, f"{value!r} is out of range; use a whole number from {lo} to "
                          f"{hi}{what}.")
     return value
 
@@ -119,9 +120,11 @@ def _check_pass_memory(sc, n_lights: int, supersample: int, shadow_res: int, uv_
 
 
 def _flagged(exc: ValueError, flags: dict[str, str]) -> ValueError:
-    """A ValueError whose message begins ``field:`` rewritten to begin with its command-line flag."""
-    field, sep, rest = str(exc).partition(":")
-    return ValueError(f"{flags[field]}:{rest}") if sep and field in flags else exc
+    """A :class:`~difftrans.errors.FieldError` of a field that has a command-line flag, renamed
+    to the flag (``steps: …`` → ``--steps: …``); any other error unchanged."""
+    if isinstance(exc, FieldError) and exc.field in flags:
+        return exc.renamed(flags[exc.field])
+    return exc
 
 
 def _environment(renders: bool = True) -> None:
@@ -345,7 +348,7 @@ def _folds(value: str):
     try:
         return int(value)
     except ValueError:
-        raise ValueError(f"folds: use 0 (the scene's split), a number of folds >= 2, or 'loo', "
+        raise FieldError("folds", f"use 0 (the scene's split), a number of folds >= 2, or 'loo', "
                          f"got {value!r}.") from None
 
 
@@ -519,7 +522,7 @@ def export_cmd(params: Annotated[str, typer.Argument(help="params.json written b
     if fmt not in FORMATS:
         raise ValueError(f"--format: use one of {', '.join(FORMATS)}, got {fmt!r}.")
     if not os.path.isfile(params):
-        raise ValueError(f"params: {params!r} is not a file; give the params.json that "
+        raise FieldError("params", f"{params!r} is not a file; give the params.json that "
                          "`difftrans fit` wrote.")
     _environment(renders=False)
     check_output_folder(out)

@@ -64,6 +64,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import metrics as M
+from .errors import FieldError
 
 __all__ = ["combined_exposure", "debiased_map", "debiased_error", "null_map", "score_maps",
            "reference_maps", "tile_sums", "draw_resamples", "error_intervals", "look_intervals",
@@ -174,20 +175,20 @@ class Ceiling:
 
 def _space(space: str) -> str:
     if space not in SPACES:
-        raise ValueError(f"space: expected one of {', '.join(map(repr, SPACES))}, got {space!r}.")
+        raise FieldError("space", f"expected one of {', '.join(map(repr, SPACES))}, got {space!r}.")
     return space
 
 
 def _refs(ref1, ref2, model=None):
     r1, r2 = M._image("ref1", ref1), M._image("ref2", ref2)
     if r2.shape != r1.shape:
-        raise ValueError(f"ref2: shape {r2.shape} does not match ref1 shape {r1.shape}; render "
+        raise FieldError("ref2", f"shape {r2.shape} does not match ref1 shape {r1.shape}; render "
                          "both references at the same resolution.")
     if model is None:
         return r1, r2
     m = M._image("model", model)
     if m.shape != r1.shape:
-        raise ValueError(f"model: shape {m.shape} does not match the references' {r1.shape}; "
+        raise FieldError("model", f"shape {m.shape} does not match the references' {r1.shape}; "
                          "render the model at the reference resolution.")
     return m, r1, r2
 
@@ -204,7 +205,7 @@ def _level(level) -> float:
     except (TypeError, ValueError):
         v = math.nan
     if not 0.0 < v < 1.0:
-        raise ValueError(f"level: expected an interval level in (0, 1), e.g. 0.9, got {level!r}.")
+        raise FieldError("level", f"expected an interval level in (0, 1), e.g. 0.9, got {level!r}.")
     return v
 
 
@@ -213,23 +214,23 @@ def _rng(rng) -> np.random.Generator:
         return rng
     if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
         return np.random.default_rng(int(rng))
-    raise ValueError(f"rng: expected a numpy.random.Generator or an int seed, got {rng!r}.")
+    raise FieldError("rng", f"expected a numpy.random.Generator or an int seed, got {rng!r}.")
 
 
 def _positive(name: str, v, hint: str = "") -> float:
     try:
         x = float(v)
     except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a positive number, got {v!r}.{hint}") from None
+        raise FieldError(name, f"expected a positive number, got {v!r}.{hint}") from None
     if not math.isfinite(x) or x <= 0:
-        raise ValueError(f"{name}: expected a finite positive number, got {v!r}.{hint}")
+        raise FieldError(name, f"expected a finite positive number, got {v!r}.{hint}")
     return x
 
 
 def _same_tiles(name: str, a: TileSums, b: TileSums) -> None:
     if a.w.shape != b.w.shape or not np.array_equal(a.origins, b.origins) \
             or not np.allclose(a.w, b.w, rtol=1e-9, atol=1e-12):
-        raise ValueError(f"{name}: its tiles or weights differ from the first one's; tile every "
+        raise FieldError(name, "its tiles or weights differ from the first one's; tile every "
                          "quantity with the same mask and tile size so they can be paired.")
 
 
@@ -341,7 +342,7 @@ def null_map(ref1: np.ndarray, ref2: np.ndarray, mask: np.ndarray | None = None,
         feed :func:`debiased_ceiling`.
     """
     if _space(space) == "scielab":
-        raise ValueError("space: the perfect-model null needs noise independent between pixels, "
+        raise FieldError("space", "the perfect-model null needs noise independent between pixels, "
                          "which S-CIELAB's filter breaks; use 'lab' or 'rgb'.")
     r1, r2 = _refs(ref1, ref2)
     w = M._weights(mask, r1.shape[:2])
@@ -422,19 +423,19 @@ def tile_sums(values: np.ndarray, mask: np.ndarray | None = None, tile: int = TI
     if v.ndim == 2:
         v = v[None]
     if v.ndim != 3 or v.shape[0] == 0:
-        raise ValueError(f"values: expected [H, W] or [L, H, W] maps, got shape {v.shape}.")
+        raise FieldError("values", f"expected [H, W] or [L, H, W] maps, got shape {v.shape}.")
     n, h, wd = v.shape
     if isinstance(tile, bool) or not isinstance(tile, (int, np.integer)) or tile < 1:
-        raise ValueError(f"tile: expected a tile side of at least 1 pixel (an int), got {tile!r}.")
+        raise FieldError("tile", f"expected a tile side of at least 1 pixel (an int), got {tile!r}.")
     if mask is not None and np.ndim(mask) == 3:
         if np.shape(mask)[0] != n:
-            raise ValueError(f"mask: expected {n} per-light masks, got shape {np.shape(mask)}.")
+            raise FieldError("mask", f"expected {n} per-light masks, got shape {np.shape(mask)}.")
         w = np.stack([M._weights(mk, (h, wd)) for mk in mask])
     else:
         w = np.broadcast_to(M._weights(mask, (h, wd)), v.shape)
     bad = ~np.isfinite(v) & (w > 0)
     if bad.any():
-        raise ValueError(f"values: {int(bad.sum())} non-finite values inside the mask; NaN is only "
+        raise FieldError("values", f"{int(bad.sum())} non-finite values inside the mask; NaN is only "
                          "allowed where the weight is 0.")
     ph, pw = -h % tile, -wd % tile
     pad = ((0, 0), (0, ph), (0, pw))
@@ -456,7 +457,7 @@ def _groups(groups, n: int) -> list | None:
         return None
     g = list(groups)
     if len(g) != n:
-        raise ValueError(f"groups: expected one label per light ({n}), got {len(g)}.")
+        raise FieldError("groups", f"expected one label per light ({n}), got {len(g)}.")
     return g
 
 
@@ -476,7 +477,7 @@ def draw_resamples(n_lights: int, n_tiles: int, b: int = B, rng=0, groups=None,
     """
     for name, v in (("n_lights", n_lights), ("n_tiles", n_tiles), ("b", b)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"{name}: expected a positive int, got {v!r}.")
+            raise FieldError(name, f"expected a positive int, got {v!r}.")
     g = _groups(groups, n_lights)
     r = _rng(rng)
     tiles = _counts(r, n_tiles, b)
@@ -493,7 +494,7 @@ def _resamples(res, sums: TileSums, b, rng, groups, resample_lights) -> Resample
     if res is None:
         return draw_resamples(sums.n_lights, sums.n_tiles, b, rng, groups, resample_lights)
     if res.tiles.shape[1] != sums.n_tiles or res.lights.shape[1] != sums.n_lights:
-        raise ValueError(f"resamples: drawn for {res.lights.shape[1]} lights x "
+        raise FieldError("resamples", f"drawn for {res.lights.shape[1]} lights x "
                          f"{res.tiles.shape[1]} tiles, the sums have {sums.n_lights} x "
                          f"{sums.n_tiles}; draw them with draw_resamples(L, T).")
     return res
@@ -618,12 +619,12 @@ def select_paired(candidates: Sequence[TileSums], margin: float = MARGIN, *, roo
     """
     cands = list(candidates)
     if not cands:
-        raise ValueError("candidates: none given; pass one TileSums per candidate, cheapest first.")
+        raise FieldError("candidates", "none given; pass one TileSums per candidate, cheapest first.")
     for i, c in enumerate(cands[1:], 1):
         _same_tiles(f"candidates[{i}]", cands[0], c)
     mg = float(margin)
     if not math.isfinite(mg) or mg < 0:
-        raise ValueError(f"margin: expected a finite margin >= 0 (default {MARGIN}), "
+        raise FieldError("margin", f"expected a finite margin >= 0 (default {MARGIN}), "
                          f"got {margin!r}.")
     lv = _level(level)
     g = _groups(groups, cands[0].n_lights)
@@ -656,7 +657,7 @@ def plain_ceiling(floor_de00: float, lambert_de00: float, threshold: float = 0.9
     """
     f = float(floor_de00)
     if not math.isfinite(f) or f < 0:
-        raise ValueError(f"floor_de00: expected a finite mean ΔE00 >= 0, got {floor_de00!r}.")
+        raise FieldError("floor_de00", f"expected a finite mean ΔE00 >= 0, got {floor_de00!r}.")
     v = M.look_score(f / 2.0, lambert_de00)
     return Ceiling(v, f / 2.0, bool(v < threshold))
 

@@ -27,6 +27,8 @@ from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 
+from .errors import FieldError
+
 __all__ = ["atomic_write", "write_exr", "read_exr", "write_png", "tonemap", "write_json",
            "srgb_encode", "false_colour", "check_output_name", "output_path", "check_output_folder",
            "check_output_file", "OutputFolder", "OUTPUTS_MANIFEST"]
@@ -83,7 +85,7 @@ def write_exr(path: str, image: np.ndarray, attributes: dict[str, str] | None = 
     if img.ndim == 2:
         img = img[..., None]
     if img.ndim != 3 or img.shape[2] not in (1, 2, 3, 4):
-        raise ValueError(f"write_exr: expected [H, W, 1..4], got shape {img.shape}.")
+        raise FieldError("write_exr", f"expected [H, W, 1..4], got shape {img.shape}.")
     names = {1: "Y", 2: "YA", 3: "RGB", 4: "RGBA"}[img.shape[2]]
     channels = {n: np.ascontiguousarray(img[..., i]) for i, n in enumerate(names)}
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
@@ -207,7 +209,7 @@ def check_output_name(name, field: str = "name") -> str:
     ``-``, without ``..``: no path separator, no parent folder, no hidden file, no option look-alike.
     """
     if not isinstance(name, str) or not _SAFE_NAME.fullmatch(name) or ".." in name:
-        raise ValueError(f"{field}: {name!r} cannot be used as a file name; use 1-255 ASCII letters, "
+        raise FieldError(field, f"{name!r} cannot be used as a file name; use 1-255 ASCII letters, "
                          "digits, '_', '-' or '.', not starting with '.' or '-' and without '..' "
                          "(no path separators).")
     return name
@@ -221,7 +223,7 @@ def output_path(out: str, name: str, field: str = "name") -> str:
     """
     path = os.path.join(out, check_output_name(name, field))
     if os.path.isdir(path) and not os.path.islink(path):
-        raise ValueError(f"{field}: {path!r} is a folder, so the file {name!r} cannot be written; "
+        raise FieldError(field, f"{path!r} is a folder, so the file {name!r} cannot be written; "
                          "move the folder away or choose another output folder.")
     return path
 
@@ -249,23 +251,23 @@ def check_output_folder(out, field: str = "--out") -> str:
             writable (read-only, no permission, a virtual file system such as ``/proc``).
     """
     if not isinstance(out, str | os.PathLike) or not os.fspath(out).strip():
-        raise ValueError(f"{field}: empty; give an output folder (it is created when missing).")
+        raise FieldError(field, "empty; give an output folder (it is created when missing).")
     out = os.fspath(out)
     path = os.path.abspath(out)
     if os.path.lexists(path) and not os.path.exists(path):
-        raise ValueError(f"{field}: {out!r} is a broken symbolic link; remove it or choose another folder.")
+        raise FieldError(field, f"{out!r} is a broken symbolic link; remove it or choose another folder.")
     if os.path.exists(path) and not os.path.isdir(path):
-        raise ValueError(f"{field}: {out!r} is a file, not a folder; give a folder (it is created "
+        raise FieldError(field, f"{out!r} is a file, not a folder; give a folder (it is created "
                          "when missing) or move the file away.")
     base = _nearest_existing(path)
     if not os.path.isdir(base):
-        raise ValueError(f"{field}: {out!r} cannot be created: {base!r} is a file, not a folder; "
+        raise FieldError(field, f"{out!r} cannot be created: {base!r} is a file, not a folder; "
                          "choose another output folder.")
     try:
         _probe(base)
     except OSError as exc:
         what = f"write in {out!r}" if base == path else f"create {out!r} in {base!r}"
-        raise ValueError(f"{field}: cannot {what} ({exc.strerror or exc}); choose a folder you "
+        raise FieldError(field, f"cannot {what} ({exc.strerror or exc}); choose a folder you "
                          "can write.") from None
     return path
 
@@ -274,11 +276,11 @@ def check_output_file(path, field: str = "--out") -> str:
     """Check, without creating anything, that file ``path`` can be written (its folder exists or
     can be made and is writable; ``path`` itself is not a folder); returns its absolute path."""
     if not isinstance(path, str | os.PathLike) or not os.fspath(path).strip():
-        raise ValueError(f"{field}: empty; give a file path.")
+        raise FieldError(field, "empty; give a file path.")
     path = os.fspath(path)
     full = os.path.abspath(path)
     if os.path.isdir(full):
-        raise ValueError(f"{field}: {path!r} is a folder; give the path of a file (e.g. "
+        raise FieldError(field, f"{path!r} is a folder; give the path of a file (e.g. "
                          f"{os.path.join(path, 'out.json')!r}).")
     check_output_folder(os.path.dirname(full), field)
     return full

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import FieldError
+
 __all__ = ["Material", "JENSEN_PRESETS", "preset", "preset_names", "ETA_MAX", "SIGMA_T_MAX"]
 
 #: Largest relative index of refraction a scene may give (material.eta, boundary.eta): no
@@ -104,11 +106,11 @@ class Material:
         object.__setattr__(self, "sigma_a", _rgb("sigma_a", self.sigma_a))
         object.__setattr__(self, "sigma_s_prime", _rgb("sigma_s_prime", self.sigma_s_prime))
         if not (_is_number(self.eta) and math.isfinite(self.eta)) or self.eta < 1.0:
-            raise ValueError(f"material.eta: must be a finite number >= 1, got {self.eta!r}.")
+            raise FieldError("material.eta", f"must be a finite number >= 1, got {self.eta!r}.")
         if not (_is_number(self.g) and math.isfinite(self.g)) or not -1.0 < self.g < 1.0:
-            raise ValueError(f"material.g: must lie in (-1, 1), got {self.g!r}.")
+            raise FieldError("material.g", f"must lie in (-1, 1), got {self.g!r}.")
         if max(self.sigma_t) <= 0:
-            raise ValueError("material: sigma_a + sigma_s_prime is zero in every channel; "
+            raise FieldError("material", "sigma_a + sigma_s_prime is zero in every channel; "
                              "the medium would be vacuum. Give a positive coefficient.")
 
     # ---- derived quantities, all RGB numpy arrays ------------------------------------------

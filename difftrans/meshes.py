@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from .errors import FieldError
+
 __all__ = ["MeshData", "BUILTIN_SHAPES", "SHAPE_PARAMS", "builtin", "check_shape_params",
            "estimate_faces", "load_mesh_file", "make_mesh", "uv_atlas",
            "MAX_FACES", "MAX_ATLAS_FACES", "BYTES_PER_FACE", "ATLAS_RESOLUTION", "MIN_RADIUS_MM",
@@ -297,22 +299,22 @@ def _check_scalar(path: str, v, p: _Param, whole: bool):
     if whole:
         if _is_real(v) and not _is_whole(v) and math.isfinite(v):
             near = f"{math.floor(v)} or {math.ceil(v)}" if v != int(v) else f"{int(v)}"
-            raise ValueError(f"{path}: expected a whole number from {p.lo:g} to {p.hi:g}, got {v!r}; "
+            raise FieldError(path, f"expected a whole number from {p.lo:g} to {p.hi:g}, got {v!r}; "
                              f"it is not rounded: write {near}.")
         if not _is_whole(v):
-            raise ValueError(f"{path}: expected a whole number from {p.lo:g} to {p.hi:g}, got {v!r}.")
+            raise FieldError(path, f"expected a whole number from {p.lo:g} to {p.hi:g}, got {v!r}.")
         v = int(v)
     else:
         if not _is_real(v) or not math.isfinite(v):
-            raise ValueError(f"{path}: expected a finite number ({_range_text(p)}), got {v!r}.")
+            raise FieldError(path, f"expected a finite number ({_range_text(p)}), got {v!r}.")
         v = float(v)
     bad = ((p.lo is not None and (v < p.lo or (p.lo_open and v == p.lo)))
            or (p.hi is not None and (v > p.hi or (p.hi_open and v == p.hi))))
     if bad and whole:
-        raise ValueError(f"{path}: expected a whole number from {p.lo:g} to {p.hi:g}"
+        raise FieldError(path, f"expected a whole number from {p.lo:g} to {p.hi:g}"
                          f"{(' (' + p.doc + ')') if p.doc else ''}, got {v!r}.")
     if bad:
-        raise ValueError(f"{path}: must be {_range_text(p)}{(' (' + p.doc + ')') if p.doc else ''}, "
+        raise FieldError(path, f"must be {_range_text(p)}{(' (' + p.doc + ')') if p.doc else ''}, "
                          f"got {v!r}.")
     return v
 
@@ -329,7 +331,7 @@ def check_shape_params(shape: str, params: dict, field_prefix: str = "mesh") -> 
     spec = SHAPE_PARAMS[shape]
     unknown = sorted(set(params) - set(spec))
     if unknown:
-        raise ValueError(f"{field_prefix}: unknown parameter(s) {', '.join(unknown)} for shape "
+        raise FieldError(field_prefix, f"unknown parameter(s) {', '.join(unknown)} for shape "
                          f"{shape!r}; it takes {', '.join(spec)}.")
     out = {}
     for k, v in params.items():
@@ -350,11 +352,11 @@ def check_shape_params(shape: str, params: dict, field_prefix: str = "mesh") -> 
                 out[k] = _check_scalar(path, v, p, whole=False)
                 continue
             if len(v) not in (1, 3):
-                raise ValueError(f"{path}: expected one length or three [x, y, z] (mm), got {v!r}.")
+                raise FieldError(path, f"expected one length or three [x, y, z] (mm), got {v!r}.")
             out[k] = tuple(_check_scalar(path, x, p, whole=False) for x in v)
         elif p.kind == "ints2":
             if not isinstance(v, list | tuple) or len(v) != 2:
-                raise ValueError(f"{path}: expected two whole numbers [around, along], got {v!r}.")
+                raise FieldError(path, f"expected two whole numbers [around, along], got {v!r}.")
             out[k] = tuple(_check_scalar(path, x, p, whole=True) for x in v)
     if shape == "torus":
         d = _defaults(shape) | out
@@ -382,7 +384,7 @@ def estimate_faces(shape: str, params: dict) -> int:
     if shape == "capsule":
         a, b = (int(x) for x in d["count"])
         return 2 * (a + a % 2) * (b + b % 2)
-    raise ValueError(f"mesh.shape: unknown built-in {shape!r}.")
+    raise FieldError("mesh.shape", f"unknown built-in {shape!r}.")
 
 
 def _gib(n_bytes: float) -> str:
@@ -412,17 +414,17 @@ def builtin(shape: str, **params) -> trimesh.Trimesh:
     try:
         mesh = fn(**params)
     except TypeError as exc:
-        raise ValueError(f"mesh: bad parameter for shape {shape!r}: {exc}") from None
+        raise FieldError("mesh", f"bad parameter for shape {shape!r}: {exc}") from None
     return mesh
 
 
 def _check_atlas_resolution(resolution) -> int:
     lo, hi = ATLAS_RESOLUTION
     if _is_real(resolution) and not _is_whole(resolution):
-        raise ValueError(f"mesh.atlas_resolution: expected a whole number of texels from {lo} to "
+        raise FieldError("mesh.atlas_resolution", f"expected a whole number of texels from {lo} to "
                          f"{hi}, got {resolution!r}; it is not rounded.")
     if not _is_whole(resolution):
-        raise ValueError(f"mesh.atlas_resolution: expected a whole number of texels from {lo} to "
+        raise FieldError("mesh.atlas_resolution", f"expected a whole number of texels from {lo} to "
                          f"{hi}, got {resolution!r}.")
     r = int(resolution)
     if r > hi:
@@ -432,7 +434,7 @@ def _check_atlas_resolution(resolution) -> int:
             f"limit {hi} ({_gib(hi * hi * XATLAS_BYTES_PER_TEXEL)}); the texture-space maps are at "
             f"most 4096² (uv_resolution), so use at most {hi} (512 is the default).")
     if r < lo:
-        raise ValueError(f"mesh.atlas_resolution: must be >= {lo} texels (the atlas keeps a "
+        raise FieldError("mesh.atlas_resolution", f"must be >= {lo} texels (the atlas keeps a "
                          f"6-texel padding around each chart), got {r}.")
     return r
 
@@ -482,11 +484,11 @@ def load_mesh_file(path: str) -> trimesh.Trimesh:
         raise FileNotFoundError(f"mesh.path: no such file {path!r}.")
     ext = os.path.splitext(path)[1].lower().lstrip(".")
     if ext not in MESH_FORMATS:
-        raise ValueError(f"mesh.path: {path!r} has an unsupported format {('.' + ext) if ext else '(no extension)'}; "
+        raise FieldError("mesh.path", f"{path!r} has an unsupported format {('.' + ext) if ext else '(no extension)'}; "
                          f"export it as one of {', '.join('.' + e for e in MESH_FORMATS)}.")
     size = os.path.getsize(path)
     if size > MAX_FILE_BYTES:
-        raise ValueError(f"mesh.path: {path!r} is {_gib(size)}, above the {_gib(MAX_FILE_BYTES)} "
+        raise FieldError("mesh.path", f"{path!r} is {_gib(size)}, above the {_gib(MAX_FILE_BYTES)} "
                          f"limit for mesh files; decimate it below {MAX_FACES:,} faces (e.g. "
                          "Blender's Decimate modifier) or save it as binary PLY.")
     quick = _quick_face_count(path, ext)
@@ -504,19 +506,19 @@ def load_mesh_file(path: str) -> trimesh.Trimesh:
             except UnicodeDecodeError as exc:
                 bad = exc.start
         if bad >= 0:
-            raise ValueError(f"mesh.path: {path!r} is not a text .{ext} file (byte {data[bad]:#04x} at "
+            raise FieldError("mesh.path", f"{path!r} is not a text .{ext} file (byte {data[bad]:#04x} at "
                              f"offset {bad} is not UTF-8 text); check the file, or export the mesh "
                              "again as OBJ or PLY.")
     try:
         loaded = trimesh.load(path, force="mesh", process=False)
     except ImportError as exc:  # a malformed file sends trimesh down an optional-module path
-        raise ValueError(f"mesh.path: could not read {path!r} as a .{ext} mesh: the file is "
+        raise FieldError("mesh.path", f"could not read {path!r} as a .{ext} mesh: the file is "
                          f"malformed (trimesh looked for the optional module {exc.name!r}); export "
                          "it again as OBJ or PLY.") from exc
     except Exception as exc:  # trimesh raises many types for malformed files
-        raise ValueError(f"mesh.path: could not read {path!r} as a mesh: {exc}") from exc
+        raise FieldError("mesh.path", f"could not read {path!r} as a mesh: {exc}") from exc
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise ValueError(f"mesh.path: {path!r} has no triangle faces.")
+        raise FieldError("mesh.path", f"{path!r} has no triangle faces.")
     if len(loaded.faces) > MAX_FACES:
         raise ValueError(_faces_message(f"mesh.path: {path!r} has", len(loaded.faces),
                                         "decimate it (e.g. Blender's Decimate modifier, or "
@@ -626,7 +628,7 @@ def _xatlas(vertices, faces, resolution, padding):
     w, h = atlas.width, atlas.height
     side = float(max(w, h))
     if not side > 0 or atlas.get_mesh_chart_count(0) == 0 or not atlas.texels_per_unit > 0:
-        raise ValueError(f"mesh.uv: xatlas found no chart to unwrap in {len(faces):,} faces (every "
+        raise FieldError("mesh.uv", f"xatlas found no chart to unwrap in {len(faces):,} faces (every "
                          "face is degenerate at its precision); check the mesh (mesh.path, "
                          "mesh.scale) or use uv = \"spherical\".")
     uv_px = uv * np.array([w, h], float)
@@ -729,11 +731,11 @@ def make_mesh(tm: trimesh.Trimesh, *, source: str, scale: float = 1.0,
             ``uv_mode = "file"`` on a mesh without UVs; all before the weld and the atlas.
     """
     if len(tm.faces) == 0:
-        raise ValueError(f"mesh: {source} has no faces.")
+        raise FieldError("mesh", f"{source} has no faces.")
     if not (_is_real(scale) and np.isfinite(scale) and scale > 0):
-        raise ValueError(f"mesh.scale: millimetres per unit must be > 0, got {scale!r}.")
+        raise FieldError("mesh.scale", f"millimetres per unit must be > 0, got {scale!r}.")
     if uv_mode not in ("auto", "xatlas", "spherical", "file"):
-        raise ValueError(f"mesh.uv: unknown mode {uv_mode!r}; use auto, xatlas, spherical or file.")
+        raise FieldError("mesh.uv", f"unknown mode {uv_mode!r}; use auto, xatlas, spherical or file.")
     atlas_resolution = _check_atlas_resolution(atlas_resolution)
     field_ = "mesh" if source.startswith("builtin:") else "mesh.path"
     if len(tm.faces) > MAX_FACES:
@@ -746,9 +748,9 @@ def make_mesh(tm: trimesh.Trimesh, *, source: str, scale: float = 1.0,
     verts = np.asarray(tm.vertices, float) * scale + np.asarray(translate, float)
     faces = np.asarray(tm.faces, np.int64)
     if not np.all(np.isfinite(verts)):
-        raise ValueError(f"mesh: {source} has non-finite vertex positions.")
+        raise FieldError("mesh", f"{source} has non-finite vertex positions.")
     if faces.min() < 0 or faces.max() >= len(verts):
-        raise ValueError(f"{field_}: {source} has faces that reference missing vertices (index "
+        raise FieldError(field_, f"{source} has faces that reference missing vertices (index "
                          f"{int(faces.max())}, {len(verts)} vertices); export the mesh again.")
     _check_extent(verts, faces, source, field_, scale)
 

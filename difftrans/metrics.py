@@ -41,6 +41,7 @@ import warnings
 
 import numpy as np
 
+from .errors import FieldError
 from .imageio import srgb_encode
 
 __all__ = ["display", "exposure_from", "linear_srgb_to_lab", "delta_e2000", "delta_e2000_map",
@@ -67,15 +68,15 @@ def _image(name: str, x) -> np.ndarray:
     a = np.asarray(x)
     if a.dtype == object or not (np.issubdtype(a.dtype, np.floating)
                                  or np.issubdtype(a.dtype, np.integer)):
-        raise ValueError(f"{name}: expected a float image, got dtype {a.dtype}.")
+        raise FieldError(name, f"expected a float image, got dtype {a.dtype}.")
     if a.ndim != 3 or a.shape[2] != 3:
-        raise ValueError(f"{name}: expected shape [H, W, 3], got {a.shape}.")
+        raise FieldError(name, f"expected shape [H, W, 3], got {a.shape}.")
     if a.shape[0] == 0 or a.shape[1] == 0:
-        raise ValueError(f"{name}: empty image of shape {a.shape}.")
+        raise FieldError(name, f"empty image of shape {a.shape}.")
     a = a.astype(np.float64, copy=False)
     bad = ~np.isfinite(a)
     if bad.any():
-        raise ValueError(f"{name}: {int(bad.sum())} non-finite (NaN/inf) values.")
+        raise FieldError(name, f"{int(bad.sum())} non-finite (NaN/inf) values.")
     return a
 
 
@@ -83,7 +84,7 @@ def _pair(test, ref) -> tuple[np.ndarray, np.ndarray]:
     t = _image("test", test)
     r = _image("ref", ref)
     if t.shape != r.shape:
-        raise ValueError(f"test: shape {t.shape} does not match ref shape {r.shape}.")
+        raise FieldError("test", f"shape {t.shape} does not match ref shape {r.shape}.")
     return t, r
 
 
@@ -93,19 +94,19 @@ def _weights(mask, shape: tuple[int, int]) -> np.ndarray:
         return np.ones(shape, np.float64)
     m = np.asarray(mask)
     if m.shape != tuple(shape):
-        raise ValueError(f"mask: expected shape {tuple(shape)}, got {m.shape}.")
+        raise FieldError("mask", f"expected shape {tuple(shape)}, got {m.shape}.")
     if m.dtype == bool:
         w = m.astype(np.float64)
     else:
         if not (np.issubdtype(m.dtype, np.floating) or np.issubdtype(m.dtype, np.integer)):
-            raise ValueError(f"mask: expected bool or float coverage, got dtype {m.dtype}.")
+            raise FieldError("mask", f"expected bool or float coverage, got dtype {m.dtype}.")
         w = m.astype(np.float64)
         if not np.isfinite(w).all():
-            raise ValueError("mask: non-finite (NaN/inf) coverage values.")
+            raise FieldError("mask", "non-finite (NaN/inf) coverage values.")
         if w.min() < 0.0 or w.max() > 1.0:
-            raise ValueError(f"mask: coverage must lie in [0, 1], got [{w.min():g}, {w.max():g}].")
+            raise FieldError("mask", f"coverage must lie in [0, 1], got [{w.min():g}, {w.max():g}].")
     if not (w > 0).any():
-        raise ValueError("mask: no object pixels to score (the mask is empty).")
+        raise FieldError("mask", "no object pixels to score (the mask is empty).")
     return w
 
 
@@ -115,9 +116,9 @@ def _exposure(exposure, ref: np.ndarray, w: np.ndarray) -> float:
     try:
         e = float(exposure)
     except (TypeError, ValueError):
-        raise ValueError(f"exposure: expected a positive number, got {exposure!r}.") from None
+        raise FieldError("exposure", f"expected a positive number, got {exposure!r}.") from None
     if not math.isfinite(e) or e <= 0:
-        raise ValueError(f"exposure: expected a finite positive number, got {e!r}.")
+        raise FieldError("exposure", f"expected a finite positive number, got {e!r}.")
     return e
 
 
@@ -128,7 +129,7 @@ def _exposure_from(ref: np.ndarray, w: np.ndarray) -> float:
         # a nearly black image (e.g. lit from behind, under 1 % of pixels lit): its brightest pixel
         p = float(peak.max()) if peak.size else 0.0
     if not p > 0:
-        raise ValueError("ref: the reference is all black over the mask (its max-channel radiance is <= 0), so no exposure can be derived from it.")
+        raise FieldError("ref", "the reference is all black over the mask (its max-channel radiance is <= 0), so no exposure can be derived from it.")
     return 1.0 / p
 
 
@@ -273,11 +274,11 @@ def _flip_map(ref_disp: np.ndarray, test_disp: np.ndarray) -> np.ndarray:
 
     for name, a in (("ref", ref_disp), ("test", test_disp)):
         if a.dtype != np.float32 or a.ndim != 3 or a.shape[2] != 3:
-            raise ValueError(f"{name}: FLIP needs [H, W, 3] float32, got {a.shape} {a.dtype}.")
+            raise FieldError(name, f"FLIP needs [H, W, 3] float32, got {a.shape} {a.dtype}.")
         if not np.isfinite(a).all() or a.min() < 0 or a.max() > 1:
-            raise ValueError(f"{name}: FLIP LDR needs finite values in [0, 1].")
+            raise FieldError(name, "FLIP LDR needs finite values in [0, 1].")
     if ref_disp.shape != test_disp.shape:
-        raise ValueError(f"test: shape {test_disp.shape} does not match ref {ref_disp.shape}.")
+        raise FieldError("test", f"shape {test_disp.shape} does not match ref {ref_disp.shape}.")
     try:
         err, _, _ = flip_evaluator.evaluate(np.ascontiguousarray(ref_disp),
                                             np.ascontiguousarray(test_disp), "LDR",
@@ -345,7 +346,7 @@ def rel_rmse(test: np.ndarray, ref: np.ndarray, mask: np.ndarray | None = None) 
 def _rel_rmse(t, r, w) -> float:
     norm = math.sqrt(_wmean(np.mean(r ** 2, axis=-1), w))
     if not norm > 0:
-        raise ValueError("ref: the reference is all black over the mask; relative RMSE is "
+        raise FieldError("ref", "the reference is all black over the mask; relative RMSE is "
                          "undefined.")
     return math.sqrt(_wmean(np.mean((t - r) ** 2, axis=-1), w)) / norm
 
@@ -353,7 +354,7 @@ def _rel_rmse(t, r, w) -> float:
 def _ssim_win(h: int, w: int) -> int:
     side = min(h, w)
     if side < 3:
-        raise ValueError(f"image: SSIM needs at least 3 pixels per side, got {h}x{w}.")
+        raise FieldError("image", f"SSIM needs at least 3 pixels per side, got {h}x{w}.")
     return min(7, side if side % 2 else side - 1)
 
 
@@ -437,15 +438,15 @@ def score_batch(tests: np.ndarray, refs: np.ndarray, mask: np.ndarray | None = N
     """
     T, R = np.asarray(tests), np.asarray(refs)
     if T.ndim != 4 or R.ndim != 4:
-        raise ValueError(f"tests: expected [L, H, W, 3] stacks, got {T.shape} and {R.shape}.")
+        raise FieldError("tests", f"expected [L, H, W, 3] stacks, got {T.shape} and {R.shape}.")
     if T.shape != R.shape:
-        raise ValueError(f"tests: shape {T.shape} does not match refs shape {R.shape}.")
+        raise FieldError("tests", f"shape {T.shape} does not match refs shape {R.shape}.")
     n = T.shape[0]
     if n == 0:
-        raise ValueError("tests: no lights to score (L = 0).")
+        raise FieldError("tests", "no lights to score (L = 0).")
     if mask is not None and np.ndim(mask) == 3:
         if np.shape(mask)[0] != n:
-            raise ValueError(f"mask: expected {n} per-light masks, got shape {np.shape(mask)}.")
+            raise FieldError("mask", f"expected {n} per-light masks, got shape {np.shape(mask)}.")
         masks = list(mask)
     else:
         masks = [mask] * n
@@ -454,7 +455,7 @@ def score_batch(tests: np.ndarray, refs: np.ndarray, mask: np.ndarray | None = N
     else:
         exps = list(exposures)
         if len(exps) != n:
-            raise ValueError(f"exposures: expected {n} values, got {len(exps)}.")
+            raise FieldError("exposures", f"expected {n} values, got {len(exps)}.")
     per = []
     for i in range(n):
         try:
@@ -483,7 +484,7 @@ def look_score(e_model: float, e_lambert: float, eps: float = 1e-6) -> float:
     em, el = float(e_model), float(e_lambert)
     for name, v in (("e_model", em), ("e_lambert", el)):
         if not math.isfinite(v) or v < 0:
-            raise ValueError(f"{name}: expected a finite mean ΔE00 >= 0, got {v!r}.")
+            raise FieldError(name, f"expected a finite mean ΔE00 >= 0, got {v!r}.")
     if el <= eps:
         return float("nan")
     return 1.0 - em / el
@@ -521,7 +522,7 @@ def floor_flag(floor_de: float, lambert_de: float, factor: float = 0.25) -> bool
     f, l = float(floor_de), float(lambert_de)
     for name, v in (("floor_de", f), ("lambert_de", l)):
         if not math.isfinite(v) or v < 0:
-            raise ValueError(f"{name}: expected a finite mean ΔE00 >= 0, got {v!r}.")
+            raise FieldError(name, f"expected a finite mean ΔE00 >= 0, got {v!r}.")
     return bool(f > factor * l)
 
 
@@ -598,10 +599,10 @@ def _ppd(ppd) -> float:
     try:
         v = float(ppd)
     except (TypeError, ValueError):
-        raise ValueError(f"ppd: expected pixels per degree (a positive number), "
+        raise FieldError("ppd", f"expected pixels per degree (a positive number), "
                          f"got {ppd!r}.") from None
     if not math.isfinite(v) or v <= 0:
-        raise ValueError(f"ppd: expected a finite positive number of pixels per degree, got {v!r} "
+        raise FieldError("ppd", f"expected a finite positive number of pixels per degree, got {v!r} "
                          f"(the default {SCIELAB_PPD:g} is a 4K monitor at arm's length).")
     return v
 

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from .errors import FieldError
+
 PARAMS_FORMAT = "difftrans-params"
 PARAMS_VERSION = 1
 BOUNDARY_TYPES = ("index_matched", "rough_dielectric")
@@ -127,18 +129,18 @@ def load_params(path: str) -> LoadedParams:
         with open(path) as f:
             doc = json.load(f)
     except FileNotFoundError:
-        raise ValueError(f"params: no such file {path!r}.") from None
+        raise FieldError("params", f"no such file {path!r}.") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"params: {path!r} is not readable JSON ({exc}).") from None
+        raise FieldError("params", f"{path!r} is not readable JSON ({exc}).") from None
     return parse_params(doc, path=str(path))
 
 
 def _require(doc: dict, key: str, kind, what: str):
     if key not in doc:
-        raise ValueError(f"{key}: missing field (a {PARAMS_FORMAT} v{PARAMS_VERSION} document "
+        raise FieldError(key, f"missing field (a {PARAMS_FORMAT} v{PARAMS_VERSION} document "
                          f"needs {what}).")
     if not isinstance(doc[key], kind):
-        raise ValueError(f"{key}: expected {what}, got {type(doc[key]).__name__}.")
+        raise FieldError(key, f"expected {what}, got {type(doc[key]).__name__}.")
     return doc[key]
 
 
@@ -159,13 +161,13 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
     from .render.registry import make_model
 
     if not isinstance(doc, dict):
-        raise ValueError(f"params: expected a JSON object, got {type(doc).__name__}.")
+        raise FieldError("params", f"expected a JSON object, got {type(doc).__name__}.")
     fmt = doc.get("format")
     if fmt != PARAMS_FORMAT:
-        raise ValueError(f"format: expected {PARAMS_FORMAT!r} (a difftrans params.json), got {fmt!r}.")
+        raise FieldError("format", f"expected {PARAMS_FORMAT!r} (a difftrans params.json), got {fmt!r}.")
     version = doc.get("version")
     if version != PARAMS_VERSION:
-        raise ValueError(f"version: this exporter reads {PARAMS_FORMAT} version {PARAMS_VERSION}, "
+        raise FieldError("version", f"this exporter reads {PARAMS_FORMAT} version {PARAMS_VERSION}, "
                          f"got {version!r}; re-run `difftrans fit` with this difftrans version.")
     name = _require(doc, "model", str, "the model name")
     options = _require(doc, "options", dict, "the model options (an object)")
@@ -173,17 +175,17 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
     flat = _require(doc, "params", dict, "the parameters (an object of 'term.field' lists)")
     eta = _require(doc, "eta", int | float, "the boundary index of refraction (a number)")
     if isinstance(eta, bool) or not math.isfinite(eta) or eta < 1.0:
-        raise ValueError(f"eta: expected a relative index of refraction >= 1, got {eta!r}.")
+        raise FieldError("eta", f"expected a relative index of refraction >= 1, got {eta!r}.")
     boundary = _require(doc, "boundary", dict, "the boundary optics (an object)")
     btype = boundary.get("type")
     if btype not in BOUNDARY_TYPES:
-        raise ValueError(f"boundary.type: use one of {BOUNDARY_TYPES}, got {btype!r}.")
+        raise FieldError("boundary.type", f"use one of {BOUNDARY_TYPES}, got {btype!r}.")
     rough = boundary.get("roughness", 0.3)
     if btype == "rough_dielectric" and (not isinstance(rough, int | float) or not rough > 0):
-        raise ValueError(f"boundary.roughness: a rough dielectric needs a GGX alpha > 0, got {rough!r}.")
+        raise FieldError("boundary.roughness", f"a rough dielectric needs a GGX alpha > 0, got {rough!r}.")
     units = _require(doc, "units", dict, "the units (an object)")
     if units.get("length") != "mm":
-        raise ValueError(f"units.length: the exporter's constants are in mm, got {units.get('length')!r}.")
+        raise FieldError("units.length", f"the exporter's constants are in mm, got {units.get('length')!r}.")
 
     try:
         model = make_model(name, **options)
@@ -194,7 +196,7 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
     expected_terms = [t.name for t in model.terms]
     extra = sorted(set(terms) - set(expected_terms))
     if extra:
-        raise ValueError(f"terms: unexpected term(s) {', '.join(extra)} for model {name!r} "
+        raise FieldError("terms", f"unexpected term(s) {', '.join(extra)} for model {name!r} "
                          f"(it has {', '.join(expected_terms)}).")
     for t in model.terms:
         if t.name not in terms:

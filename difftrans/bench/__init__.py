@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..errors import FieldError
 from ..render.registry import MODEL_NAMES
 
 __all__ = ["BenchConfig", "run_bench", "amend_bench", "BENCH_FORMAT", "BENCH_VERSION", "TARGETS"]
@@ -289,7 +290,7 @@ def run_bench(cfg: BenchConfig = BenchConfig(), out: str | None = None, *, md: s
     log = log or _log_default
     unknown = set(cfg.models) - set(MODEL_NAMES)
     if unknown:
-        raise ValueError(f"models: unknown {sorted(unknown)}; choose from {', '.join(MODEL_NAMES)}.")
+        raise FieldError("models", f"unknown {sorted(unknown)}; choose from {', '.join(MODEL_NAMES)}.")
     # the output paths are checked before the first measurement, not after the last
     from ..imageio import check_output_file
 
@@ -387,9 +388,9 @@ def amend_bench(path: str, models: tuple = (), *, truth: bool = False, adaptive_
     result = load_result(path, "path")
     unknown = set(models) - set(MODEL_NAMES)
     if unknown:
-        raise ValueError(f"models: unknown {sorted(unknown)}; choose from {', '.join(MODEL_NAMES)}.")
+        raise FieldError("models", f"unknown {sorted(unknown)}; choose from {', '.join(MODEL_NAMES)}.")
     if adaptive_res is not None and not (isinstance(adaptive_res, int) and 8 <= adaptive_res <= 1024):
-        raise ValueError(f"adaptive_res: a resolution 8..1024, got {adaptive_res!r}.")
+        raise FieldError("adaptive_res", f"a resolution 8..1024, got {adaptive_res!r}.")
     if md:
         from ..imageio import check_output_file
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import json
 import os
 
+from ..errors import FieldError
+
 __all__ = ["write_markdown", "load_result", "markdown", "plot_time_vs_resolution", "NOTES_FILE",
            "CHART_FILE"]
 
@@ -289,28 +291,28 @@ def load_result(path: str, field: str = "from_json") -> dict:
     """
     fix = "give the JSON that `difftrans bench --out` wrote"
     if not os.path.exists(path):
-        raise ValueError(f"{field}: {path!r} does not exist; {fix}.")
+        raise FieldError(field, f"{path!r} does not exist; {fix}.")
     if os.path.isdir(path):
-        raise ValueError(f"{field}: {path!r} is a folder; {fix}.")
+        raise FieldError(field, f"{path!r} is a folder; {fix}.")
     try:
         with open(path, encoding="utf-8") as f:
             r = json.load(f)
     except UnicodeDecodeError:
-        raise ValueError(f"{field}: {path!r} is not a text (JSON) file; {fix}.") from None
+        raise FieldError(field, f"{path!r} is not a text (JSON) file; {fix}.") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{field}: {path!r} is not valid JSON ({exc.msg}, line {exc.lineno}); "
+        raise FieldError(field, f"{path!r} is not valid JSON ({exc.msg}, line {exc.lineno}); "
                          f"{fix}.") from None
     except OSError as exc:
-        raise ValueError(f"{field}: cannot read {path!r} ({exc.strerror or exc}).") from None
+        raise FieldError(field, f"cannot read {path!r} ({exc.strerror or exc}).") from None
     from . import BENCH_FORMAT
 
     got = r.get("format") if isinstance(r, dict) else type(r).__name__
     if got != BENCH_FORMAT:
-        raise ValueError(f"{field}: {path!r} is not a difftrans bench result (format {got!r}, "
+        raise FieldError(field, f"{path!r} is not a difftrans bench result (format {got!r}, "
                          f"expected {BENCH_FORMAT!r}); {fix}.")
     missing = [k for k in _REQUIRED if not isinstance(r.get(k), dict | str)]
     if missing:
-        raise ValueError(f"{field}: {path!r} lacks {', '.join(missing)}: an incomplete or "
+        raise FieldError(field, f"{path!r} lacks {', '.join(missing)}: an incomplete or "
                          f"hand-edited result; {fix} (rerun the benchmark).")
     return r
 
@@ -333,7 +335,7 @@ def write_markdown(r: dict | str, md_path: str, *, json_path: str | None = None)
     except (KeyError, TypeError, IndexError, AttributeError, StopIteration) as exc:
         if source is None:  # a result built in this process: a bug, not an input problem
             raise
-        raise ValueError(f"from_json: {source!r} is missing or has a malformed field ({exc!r}): an "
+        raise FieldError("from_json", f"{source!r} is missing or has a malformed field ({exc!r}): an "
                          "incomplete or hand-edited result; rerun the benchmark.") from None
     os.makedirs(root, exist_ok=True)
     chart = plot_time_vs_resolution(r, os.path.join(root, CHART_FILE))

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import FieldError
 from ..render.separable import (
     BURLEY_GAUSS_SIGMAS,
     BURLEY_GAUSS_WEIGHTS,
@@ -95,7 +96,7 @@ def texel_source(irradiance: np.ndarray, mask: np.ndarray, edge: str):
         return irr * m[..., None], m
     if edge == "none":
         return irr * m[..., None], np.ones_like(m)
-    raise ValueError(f"edge: use one of dilate|normalize|none, got {edge!r}.")
+    raise FieldError("edge", f"use one of dilate|normalize|none, got {edge!r}.")
 
 
 def jax_texel_irradiance(term, params, buffers, light) -> np.ndarray:

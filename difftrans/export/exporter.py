@@ -32,6 +32,7 @@ import tempfile
 from collections.abc import Callable
 
 from .. import imageio
+from ..errors import FieldError
 from ..paramsfile import LoadedParams, load_params
 from .codegen import DIALECTS
 from .engine import engine_mapping
@@ -67,7 +68,7 @@ def _plan(lp: LoadedParams, fmt: str, scene=None) -> dict[str, Callable[[str], N
         try:
             src.code.encode("ascii")
         except UnicodeEncodeError as exc:  # drivers differ on non-ASCII source text
-            raise ValueError(f"{fmt}: generated code is not ASCII ({exc}).") from None
+            raise FieldError(fmt, f"generated code is not ASCII ({exc}).") from None
         name = shader_filename(lp.name, d.ext)
         iface = shader_interface(src, lp, name)
 
@@ -85,7 +86,7 @@ def _plan(lp: LoadedParams, fmt: str, scene=None) -> dict[str, Callable[[str], N
     if fmt == "json":
         doc = engine_mapping(lp)
         return {"engine.json": lambda folder: imageio.write_json(os.path.join(folder, "engine.json"), doc)}
-    raise ValueError(f"format: use one of {', '.join(FORMATS)}, got {fmt!r}.")
+    raise FieldError("format", f"use one of {', '.join(FORMATS)}, got {fmt!r}.")
 
 
 def _write_bytes(path: str, data: bytes):
@@ -103,7 +104,7 @@ def export_loaded(lp: LoadedParams, fmt: str, out_dir: str, scene=None) -> list[
     plan = _plan(lp, fmt, scene)
     out_dir = os.path.abspath(out_dir)
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise ValueError(f"out: {out_dir!r} exists and is not a folder.")
+        raise FieldError("out", f"{out_dir!r} exists and is not a folder.")
     parent = os.path.dirname(out_dir)
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=f".tmp-export-{os.path.basename(out_dir)}-", dir=parent)
@@ -142,7 +143,7 @@ def export(params_path: str, fmt: str, out_dir: str, scene=None) -> list[str]:
             scene (nothing is written).
     """
     if fmt not in FORMATS:
-        raise ValueError(f"format: use one of {', '.join(FORMATS)}, got {fmt!r}.")
+        raise FieldError("format", f"use one of {', '.join(FORMATS)}, got {fmt!r}.")
     return export_loaded(load_params(params_path), fmt, out_dir, scene)
 
 

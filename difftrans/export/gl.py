@@ -33,6 +33,7 @@ import tempfile
 
 import numpy as np
 
+from ..errors import FieldError
 from ..paramsfile import LoadedParams
 from ..render.separable import blur_kernel
 from ..render.term import GLNeeds
@@ -233,7 +234,7 @@ def map_textures(ctx, lm, normal: bool, uv: bool = False) -> dict:
         out["normal"] = texture(ctx, np.asarray(lm.normal), flip=True)
     if uv:
         if lm.uv is None:
-            raise ValueError("depth_map.uv: the exported shader reads the entry-point uv of the "
+            raise FieldError("depth_map.uv", "the exported shader reads the entry-point uv of the "
                              "translucent shadow map; rebuild the light maps (their cache rev 2).")
         out["uv"] = texture(ctx, np.asarray(lm.uv), flip=True)
     return out
@@ -309,7 +310,7 @@ class GLScene:
         import moderngl
 
         if textures not in ("exr", "png"):
-            raise ValueError(f"textures: use 'exr' or 'png', got {textures!r}.")
+            raise FieldError("textures", f"use 'exr' or 'png', got {textures!r}.")
         self.lp, self.inputs = lp, inputs
         self.ctx = ctx = gl_context()
         self.renderer = str(ctx.info.get("GL_RENDERER", "?"))
@@ -319,7 +320,7 @@ class GLScene:
         self.n_lights = int(np.asarray(inputs.lights.light.kind).shape[0])
         self.lights = [jax.tree.map(lambda x, i=i: x[i], inputs.lights) for i in range(self.n_lights)]
         if needs.depth_map and self.lights[0].depth_map is None:
-            raise ValueError("inputs: the exported shader reads the light's depth map; build the inputs "
+            raise FieldError("inputs", "the exported shader reads the light's depth map; build the inputs "
                              "with the 'depth_map' pass as well (model.passes | {'depth_map'}).")
         mask = np.asarray(buffers.screen.mask, np.float32)
         self.hk, self.wk = mask.shape

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import FieldError
 from ..paramsfile import LoadedParams
 from .blur import (
     jax_component_maps,
@@ -134,7 +135,7 @@ def check_model(lp: LoadedParams, inputs, light_index: int = 0, *, textures: str
         tsd_blur: ``jax`` (upload the JAX blurred light map) or ``gl`` (run the exported passes).
     """
     if tsd_blur not in ("jax", "gl"):
-        raise ValueError(f"tsd_blur: use 'jax' or 'gl', got {tsd_blur!r}.")
+        raise FieldError("tsd_blur", f"use 'jax' or 'gl', got {tsd_blur!r}.")
     scene = GLScene(lp, inputs, textures)
     buffers = inputs.buffers
     light = scene.lights[light_index]

@@ -24,6 +24,7 @@ import zlib
 import numpy as np
 
 from .. import imageio
+from ..errors import FieldError
 from ..paramsfile import LoadedParams
 from ..render.tables import atlas_table
 from .luts import Lut
@@ -128,7 +129,7 @@ def _unfilter(raw: bytes, h: int, stride: int, bpp: int) -> np.ndarray:
                     pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
                     pred = a if (pa <= pb and pa <= pc) else (b if pb <= pc else c)
                 else:
-                    raise ValueError(f"png: unknown filter type {ftype}.")
+                    raise FieldError("png", f"unknown filter type {ftype}.")
                 cur[i] = (line[i] + pred) & 0xFF
         out[y] = cur
         prev = cur
@@ -145,14 +146,14 @@ def read_png16(path: str) -> np.ndarray:
     with open(path, "rb") as f:
         blob = f.read()
     if blob[:8] != b"\x89PNG\r\n\x1a\n":
-        raise ValueError(f"png: {path!r} is not a PNG file.")
+        raise FieldError("png", f"{path!r} is not a PNG file.")
     pos, idat, hdr = 8, [], None
     while pos < len(blob):
         (n,) = struct.unpack(">I", blob[pos:pos + 4])
         tag = blob[pos + 4:pos + 8]
         data = blob[pos + 8:pos + 8 + n]
         if zlib.crc32(tag + data) & 0xFFFFFFFF != struct.unpack(">I", blob[pos + 8 + n:pos + 12 + n])[0]:
-            raise ValueError(f"png: {path!r}: bad CRC in chunk {tag!r}.")
+            raise FieldError("png", f"{path!r}: bad CRC in chunk {tag!r}.")
         if tag == b"IHDR":
             hdr = struct.unpack(">IIBBBBB", data)
         elif tag == b"IDAT":
@@ -161,10 +162,10 @@ def read_png16(path: str) -> np.ndarray:
             break
         pos += 12 + n
     if hdr is None:
-        raise ValueError(f"png: {path!r} has no IHDR chunk.")
+        raise FieldError("png", f"{path!r} has no IHDR chunk.")
     w, h, depth, ctype, _, _, interlace = hdr
     if depth != 16 or interlace != 0 or ctype not in (0, 2, 6):
-        raise ValueError(f"png: {path!r}: expected a non-interlaced 16-bit grey/RGB/RGBA PNG "
+        raise FieldError("png", f"{path!r}: expected a non-interlaced 16-bit grey/RGB/RGBA PNG "
                          f"(depth {depth}, colour type {ctype}, interlace {interlace}).")
     c = {0: 1, 2: 3, 6: 4}[ctype]
     raw = zlib.decompress(b"".join(idat))
@@ -180,7 +181,7 @@ def read_texture(folder: str, entry: dict, source: str = "png") -> np.ndarray:
     if source == "exr":
         img, _ = imageio.read_exr(os.path.join(folder, entry["exr"]))
         return img[..., :3].astype(np.float32)
-    raise ValueError(f"source: use 'png' or 'exr', got {source!r}.")
+    raise FieldError("source", f"use 'png' or 'exr', got {source!r}.")
 
 
 def reimport(folder: str, source: str = "png"):
@@ -203,14 +204,14 @@ def reimport(folder: str, source: str = "png"):
     with open(os.path.join(folder, "textures.json")) as f:
         man = json.load(f)
     if man.get("format") != TEXTURES_FORMAT or man.get("version") != TEXTURES_VERSION:
-        raise ValueError(f"textures.json: expected {TEXTURES_FORMAT} v{TEXTURES_VERSION}, got "
+        raise FieldError("textures.json", f"expected {TEXTURES_FORMAT} v{TEXTURES_VERSION}, got "
                          f"{man.get('format')!r} v{man.get('version')!r}.")
     flat = dict(man["constants"])
     computed = {}
     for e in man["textures"]:
         data = read_texture(folder, e, source)
         if data.shape[:2] != (e["height"], e["width"]):
-            raise ValueError(f"textures.json: {e['name']} is {data.shape[1]}x{data.shape[0]}, "
+            raise FieldError("textures.json", f"{e['name']} is {data.shape[1]}x{data.shape[0]}, "
                              f"the manifest says {e['width']}x{e['height']}.")
         if e.get("w"):
             table = atlas_table(data, e["w"]["texels"])

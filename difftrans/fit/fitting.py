@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import defaults
+from ..errors import FieldError
 from ..paramsfile import flatten_params
 from ..passes import PassOptions, SceneInputs, build_coverage, build_inputs
 from ..render.buffers import resolve
@@ -59,7 +60,7 @@ from .scoring import COVERAGE_SUPERSAMPLE, Scorer, Scores, direction_class, ligh
 from .solve import batch_offset, loss_at, objectives, run_fit
 
 __all__ = ["FitConfig", "FitData", "ModelFit", "prepare_data", "synthetic_data", "fit_model",
-           "forward_ms", "flatten_params", "render_named", "score_mask", "jitted", "objectives",
+           "forward_ms", "flatten_params", "render_named", "heldout_images", "score_mask", "jitted", "jitted_one", "objectives",
            "measured_prior", "refine_references", "rescore", "fit_final", "fit_folds", "ParentFit"]
 
 
@@ -132,46 +133,46 @@ class FitConfig:
 
     def validate(self):
         if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"optimizer: use one of {', '.join(OPTIMIZERS)}, got {self.optimizer!r}.")
+            raise FieldError("optimizer", f"use one of {', '.join(OPTIMIZERS)}, got {self.optimizer!r}.")
         if self.loss not in LOSSES:
-            raise ValueError(f"loss: use one of {', '.join(LOSSES)}, got {self.loss!r}.")
+            raise FieldError("loss", f"use one of {', '.join(LOSSES)}, got {self.loss!r}.")
         for name in ("spp", "score_spp", "steps", "min_score_spp", "tile", "bootstrap"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}: must be a whole number >= 1, got {v!r}.")
+                raise FieldError(name, f"must be a whole number >= 1, got {v!r}.")
         if self.score_spp < 2:
-            raise ValueError("score_spp: needs >= 2 (two independent halves).")
+            raise FieldError("score_spp", "needs >= 2 (two independent halves).")
         if isinstance(self.restarts, bool) or not isinstance(self.restarts, int) or self.restarts < 0:
-            raise ValueError(f"restarts: must be a whole number >= 0, got {self.restarts!r}.")
+            raise FieldError("restarts", f"must be a whole number >= 0, got {self.restarts!r}.")
         if self.folds != "loo" and (isinstance(self.folds, bool) or not isinstance(self.folds, int)
                                     or self.folds < 0 or self.folds == 1):
-            raise ValueError(f"folds: use 0 (the scene's split), a number of folds >= 2, or 'loo', "
+            raise FieldError("folds", f"use 0 (the scene's split), a number of folds >= 2, or 'loo', "
                              f"got {self.folds!r}.")
         for name in ("lr", "tol", "smoothness", "target", "margin", "ppd"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-                raise ValueError(f"{name}: must be a finite number, got {v!r}.")
+                raise FieldError(name, f"must be a finite number, got {v!r}.")
         if self.lr <= 0:
-            raise ValueError(f"lr: the learning rate must be > 0, got {self.lr!r} (e.g. --lr 0.05).")
+            raise FieldError("lr", f"the learning rate must be > 0, got {self.lr!r} (e.g. --lr 0.05).")
         if self.tol < 0 or self.smoothness < 0 or self.margin < 0:
-            raise ValueError(f"tol: tolerance, smoothness and margin must be >= 0, got tol {self.tol!r}, "
+            raise FieldError("tol", f"tolerance, smoothness and margin must be >= 0, got tol {self.tol!r}, "
                              f"smoothness {self.smoothness!r}, margin {self.margin!r}.")
         for name, lo in (("train_directions", 0), ("train_directions_spp", 2)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                raise ValueError(f"{name}: must be a whole number >= {lo}, got {v!r}.")
+                raise FieldError(name, f"must be a whole number >= {lo}, got {v!r}.")
         if self.train_directions > 256:
-            raise ValueError(f"train_directions: at most 256 (each is a ground-truth render), got "
+            raise FieldError("train_directions", f"at most 256 (each is a ground-truth render), got "
                              f"{self.train_directions!r}.")
         if not isinstance(self.nest, bool):
-            raise ValueError(f"nest: expected true or false, got {self.nest!r}.")
+            raise FieldError("nest", f"expected true or false, got {self.nest!r}.")
         if self.regularise not in ("fixed", "cv"):
-            raise ValueError(f"regularise: use 'fixed' or 'cv', got {self.regularise!r}.")
+            raise FieldError("regularise", f"use 'fixed' or 'cv', got {self.regularise!r}.")
         if self.pass_spp is not None and (isinstance(self.pass_spp, bool) or not isinstance(self.pass_spp, int)
                                           or self.pass_spp < 1):
-            raise ValueError(f"pass_spp: must be a whole number >= 1 or None, got {self.pass_spp!r}.")
+            raise FieldError("pass_spp", f"must be a whole number >= 1 or None, got {self.pass_spp!r}.")
         if self.target <= 0 or self.ppd <= 0:
-            raise ValueError(f"target: the interval target and ppd must be > 0, got {self.target!r}, "
+            raise FieldError("target", f"the interval target and ppd must be > 0, got {self.target!r}, "
                              f"{self.ppd!r}.")
         return self
 
@@ -324,7 +325,7 @@ def _alignment(scene: Scene, inputs: SceneInputs) -> tuple[np.ndarray, np.ndarra
     weight = np.where(covered, cov, 0.0).astype(np.float32)
     film = np.where(covered, cov / np.where(covered, own, 1.0), 0.0).astype(np.float32)
     if not (weight > 0).any():
-        raise ValueError("mask: the object covers no pixel of the image; nothing to fit.")
+        raise FieldError("mask", "the object covers no pixel of the image; nothing to fit.")
     return weight, film
 
 
@@ -393,7 +394,7 @@ def training_directions(scene: Scene, n: int) -> tuple:
         return ()
     taken = [lt.name for lt in scene.lights if lt.name.lower().startswith(TRAIN_DIRECTION_PREFIX)]
     if taken:
-        raise ValueError(f"train_directions: the scene's light {taken[0]!r} uses the reserved prefix "
+        raise FieldError("train_directions", f"the scene's light {taken[0]!r} uses the reserved prefix "
                          f"{TRAIN_DIRECTION_PREFIX!r}; rename it.")
     centre, _ = scene.mesh.bounding_sphere
     irr = []
@@ -430,7 +431,7 @@ def prepare_data(scene: Scene, passes, cfg: FitConfig) -> FitData:
     names = tuple(lt.name for lt in scene.lights)
     if cfg.cross_validated:
         if len(names) < 2:
-            raise ValueError("folds: cross-validation needs at least 2 lights; add lights or use "
+            raise FieldError("folds", "cross-validation needs at least 2 lights; add lights or use "
                              "--folds 0 with a split.")
         folds = make_folds(names, light_angles(scene, names), len(names) if cfg.folds == "loo" else cfg.folds)
         fit_lights, scored = names, names
@@ -438,10 +439,10 @@ def prepare_data(scene: Scene, passes, cfg: FitConfig) -> FitData:
         train = tuple(lt.name for lt in scene.train_lights)
         held = tuple(lt.name for lt in scene.heldout_lights)
         if not held:
-            raise ValueError("split: no held-out light is left; scores must be on lights the fit did "
+            raise FieldError("split", "no held-out light is left; scores must be on lights the fit did "
                              "not see. Add lights or set split.heldout / split.heldout_every.")
         if not train:
-            raise ValueError("split: every light is held out; leave at least one for training.")
+            raise FieldError("split", "every light is held out; leave at least one for training.")
         folds, fit_lights, scored = ((train, held),), train, held
     if extra:
         extra_names = tuple(lt.name for lt in extra)
@@ -493,7 +494,7 @@ def synthetic_data(scene: Scene, model: Model, params: dict, cfg: FitConfig, pas
     train = tuple(lt.name for lt in scene.train_lights)
     held = tuple(lt.name for lt in scene.heldout_lights)
     if not held or not train:
-        raise ValueError("split: synthetic data needs training and held-out lights.")
+        raise FieldError("split", "synthetic data needs training and held-out lights.")
     inputs = build_inputs(scene, model.passes | frozenset(passes), cfg.passes)
     images = np.asarray(jitted(model)(params, inputs.buffers, inputs.lights))
     idx = {n: i for i, n in enumerate(inputs.light_names)}
@@ -515,16 +516,22 @@ def synthetic_data(scene: Scene, model: Model, params: dict, cfg: FitConfig, pas
 
 
 @lru_cache(maxsize=64)
-def jitted(model: Model, what: str = "lights"):
-    """The model's jitted renderer (``lights``: render_lights, ``one``: one light), compiled once
-    per model structure and shape (models hash by their terms' kinds and options)."""
-    return jax.jit(model.render_lights if what == "lights" else model.__call__)
+def jitted(model: Model):
+    """The model's jitted every-light renderer (``render_lights``), compiled once per model
+    structure and shape (models hash by their terms' kinds and options)."""
+    return jax.jit(model.render_lights)
+
+
+@lru_cache(maxsize=64)
+def jitted_one(model: Model):
+    """The model's jitted one-light renderer (``__call__``), cached like :func:`jitted`."""
+    return jax.jit(model.__call__)
 
 
 def forward_ms(model: Model, params, inputs: SceneInputs, repeats: int = 5) -> float:
     """Median wall time (ms) of one jitted single-light forward render, after warm-up."""
     light = jax.tree.map(lambda x: x[0], inputs.lights)
-    fn = jitted(model, "one")
+    fn = jitted_one(model)
     fn(params, inputs.buffers, light).block_until_ready()
     times = []
     for _ in range(repeats):
@@ -539,6 +546,18 @@ def render_named(model, params, inputs: SceneInputs, names) -> np.ndarray:
     program serves held-out, training and restart scoring), then the named ones are taken."""
     images = np.asarray(jitted(model)(params, inputs.buffers, inputs.lights))
     return images[[inputs.light_names.index(n) for n in names]]
+
+
+def heldout_images(models, fold_params, folds, inputs: SceneInputs, scored, shape) -> np.ndarray:
+    """``shape`` [len(scored), H, W, 3]: each light of ``scored`` rendered with the model and
+    parameters of the fold that held it out (``folds``: (train, held) pairs; ``models``: one
+    model, or one per fold; ``fold_params`` in the folds' order)."""
+    models = models if isinstance(models, list | tuple) else [models] * len(folds)
+    images = np.zeros(shape, np.float32)
+    for (_, held), model, p in zip(folds, models, fold_params, strict=True):
+        for name, img in zip(held, render_named(model, p, inputs, held), strict=True):
+            images[scored.index(name)] = img
+    return images
 
 
 @dataclass(frozen=True)
@@ -704,17 +723,13 @@ def fit_model(model: Model, data: FitData, cfg: FitConfig, *, desc: str | None =
         raise ValueError(f"model {model.name} needs passes {sorted(missing)} that were not built.")
     memo = data.memo if parents is None else parents
     label = desc or model.name
-    scored = data.scorer.lights
-    images = np.zeros(data.scorer.r1.shape, np.float32)
     t0 = time.perf_counter()
     fold_params, fold_results, per_start, losses, chosen, st, parent = fit_folds(
         model, data, cfg, init=init, starts=starts, memo=memo, desc=label)
     n_starts = len(st)
-    for f, (_, held) in enumerate(data.folds):
-        fold_model = chosen.get(f"fold {f + 1}", (model,))[0]
-        imgs = render_named(fold_model, fold_params[f], data.inputs, held)
-        for name, img in zip(held, imgs, strict=True):
-            images[scored.index(name)] = img
+    fold_models = [chosen.get(f"fold {f + 1}", (model,))[0] for f in range(len(data.folds))]
+    images = heldout_images(fold_models, fold_params, data.folds, data.inputs, data.scorer.lights,
+                            data.scorer.r1.shape)
     chosen = {k: v[1] for k, v in chosen.items()}
     split = len(data.folds) == 1
     params = fold_params[0] if split else None
@@ -823,14 +838,11 @@ def _restart_spread(model: Model, per_start: list[list], best_losses: list[list]
                     labels: list[str]) -> dict:
     """Spread over the random restarts (the starts labelled ``random k``) of the held-out plain
     ΔE00 (each restart's fold fits together) and of every parameter (first fold)."""
-    scored = data.scorer.lights
     randoms = [i for i, lab in enumerate(labels) if lab.startswith("random")]
     errs, flat, finals = [], [], []
     for s in randoms:
-        images = np.zeros(data.scorer.r1.shape, np.float32)
-        for (_, held), fold in zip(data.folds, per_start, strict=True):
-            for name, img in zip(held, render_named(model, fold[s], data.inputs, held), strict=True):
-                images[scored.index(name)] = img
+        images = heldout_images(model, [fold[s] for fold in per_start], data.folds, data.inputs,
+                                data.scorer.lights, data.scorer.r1.shape)
         errs.append(data.scorer.score(images).plain_mean["delta_e00_mean"])
         flat.append(flatten_params(per_start[0][s]))
         finals.append(float(sum(losses[s] for losses in best_losses)))

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import FieldError
+
 __all__ = ["make_folds"]
 
 
@@ -23,9 +25,9 @@ def make_folds(names, angles, k: int) -> tuple[tuple[tuple[str, ...], tuple[str,
     names = tuple(names)
     n = len(names)
     if n < 2:
-        raise ValueError("folds: cross-validation needs at least 2 lights.")
+        raise FieldError("folds", "cross-validation needs at least 2 lights.")
     if k < 2:
-        raise ValueError(f"folds: need >= 2 folds, got {k}.")
+        raise FieldError("folds", f"need >= 2 folds, got {k}.")
     k = min(int(k), n)
     order = np.argsort(np.asarray(angles, float), kind="stable")
     fold_of = np.empty(n, int)

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import FieldError
 from ..render.constraints import from_box, to_box
 from ..render.model import Model
 from .losses import encode, loss_norm, ramp_residuals
@@ -156,7 +157,7 @@ def linear_problem(model: Model, image: LinearImage, batch: tuple, loss: str, sm
         ValueError: a loss that is not per pixel.
     """
     if loss not in PER_PIXEL_LOSSES:
-        raise ValueError(f"loss: the linear fit needs a per-pixel loss ({', '.join(PER_PIXEL_LOSSES)}), "
+        raise FieldError("loss", f"the linear fit needs a per-pixel loss ({', '.join(PER_PIXEL_LOSSES)}), "
                          f"got {loss!r}.")
     target, weight, exposure = batch.target, batch.weight, batch.exposure
     shape = image.shape
@@ -176,7 +177,7 @@ def linear_problem(model: Model, image: LinearImage, batch: tuple, loss: str, sm
     pen, pen_value = _penalty_kernels(model, float(smoothness), image.unravel)
     jsw = jnp.asarray(sw)
     if n_lights * shape[1] * shape[2] != sw.size:
-        raise ValueError("batch: the weights do not match the images.")
+        raise FieldError("batch", "the weights do not match the images.")
 
     def pixels(z):
         m = np.zeros(sw.size * 3, np.float32)

@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from ..render.constraints import MonotoneDecreasing, MonotoneIncreasing
 from ..render.numerics import safe_sqrt
 
@@ -110,7 +111,7 @@ def exposure_of(targets: np.ndarray, weight: np.ndarray) -> float:
     """
     m = np.asarray(weight) > 0
     if not m.any():
-        raise ValueError("mask: the object covers no pixel of the image; nothing to fit.")
+        raise FieldError("mask", "the object covers no pixel of the image; nothing to fit.")
     vals = np.asarray(targets)[:, m].max(axis=-1)
     p = float(np.percentile(vals, 99))
     if not np.isfinite(p) or p <= 0:
@@ -135,7 +136,7 @@ def encode(x, kind: str, exposure):
         return jnp.power(jnp.maximum(y, 0.0) + eps, 1.0 / 2.2) - eps ** (1.0 / 2.2)
     if kind == "l2":
         return y
-    raise ValueError(f"loss: use one of {', '.join(LOSSES)}, got {kind!r}.")
+    raise FieldError("loss", f"use one of {', '.join(LOSSES)}, got {kind!r}.")
 
 
 def _light_weights(weight, n_lights: int):

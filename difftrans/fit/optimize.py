@@ -53,6 +53,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ..errors import FieldError
+
 __all__ = ["FitResult", "OPTIMIZERS", "COORDS", "adam", "lbfgs", "lbfgsb", "levenberg_marquardt", "lm_loop",
            "run_optimizer", "resolve_optimizer", "DIVERGE_FACTOR", "diverge_patience",
            "LM_MAX_PARAMS", "ADAM_WARMUP", "ADAM_MIN_SCALE", "GTOL"]
@@ -131,7 +133,7 @@ class FitResult:
 
 def _check_steps(steps):
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
-        raise ValueError(f"steps: the step budget must be a whole number >= 1, got {steps!r}.")
+        raise FieldError("steps", f"the step budget must be a whole number >= 1, got {steps!r}.")
 
 
 def _stalled(scales: list[float], tol: float, patience: int) -> bool:
@@ -535,7 +537,7 @@ def resolve_optimizer(name: str, n_params: int, linear: bool = False) -> str:
     """``auto`` → ``lm`` for a model linear in its coordinates (one image Jacobian:
     :mod:`difftrans.fit.linear`) or of at most :data:`LM_MAX_PARAMS` coordinates, else ``lbfgsb``."""
     if name not in OPTIMIZERS:
-        raise ValueError(f"optimizer: use one of {', '.join(OPTIMIZERS)}, got {name!r}.")
+        raise FieldError("optimizer", f"use one of {', '.join(OPTIMIZERS)}, got {name!r}.")
     if name != "auto":
         return name
     return "lm" if linear or n_params <= LM_MAX_PARAMS else "lbfgsb"
@@ -555,11 +557,11 @@ def run_optimizer(name: str, objective, residual_fn, x0, data, *, steps: int, lr
         return lbfgs(objective, x0, data, steps=steps, tol=tol, desc=desc, scale_fn=scale_fn)
     if name == "lbfgsb":
         if bounds is None:
-            raise ValueError("bounds: lbfgsb needs the box bounds of the coordinates.")
+            raise FieldError("bounds", "lbfgsb needs the box bounds of the coordinates.")
         return lbfgsb(objective, x0, data, bounds, steps=steps, tol=tol, desc=desc, scale_fn=scale_fn)
     if name == "lm":
         if residual_fn is None:
-            raise ValueError("optimizer: lm needs the residual function of the objective.")
+            raise FieldError("optimizer", "lm needs the residual function of the objective.")
         return levenberg_marquardt(residual_fn, x0, data, bounds=bounds, offset=offset, steps=steps,
                                    tol=tol, desc=desc)
-    raise ValueError(f"optimizer: use one of {', '.join(OPTIMIZERS)}, got {name!r}.")
+    raise FieldError("optimizer", f"use one of {', '.join(OPTIMIZERS)}, got {name!r}.")

@@ -47,6 +47,7 @@ import jax
 import numpy as np
 
 from .. import metrics
+from ..errors import FieldError
 from ..render.model import Model, prior_from_scene
 from .solve import jacobian_key, loss_at, run_fit
 
@@ -93,16 +94,16 @@ def inner_folds(lights, folds="loo") -> tuple[tuple[tuple[str, ...], tuple[str, 
     """
     lights = tuple(lights)
     if len(lights) < 2:
-        raise ValueError(f"lights: choosing weights by cross-validation needs >= 2 training lights, "
+        raise FieldError("lights", f"choosing weights by cross-validation needs >= 2 training lights, "
                          f"got {list(lights)}.")
     if isinstance(folds, str):
         if folds != "loo":
-            raise ValueError(f"folds: use 'loo', a number of folds >= 2, or (train, validation) "
+            raise FieldError("folds", f"use 'loo', a number of folds >= 2, or (train, validation) "
                              f"pairs, got {folds!r}.")
         folds = len(lights)
     if isinstance(folds, int | np.integer) and not isinstance(folds, bool):
         if folds < 2:
-            raise ValueError(f"folds: need >= 2 folds, got {folds}.")
+            raise FieldError("folds", f"need >= 2 folds, got {folds}.")
         k = min(int(folds), len(lights))
         return tuple((tuple(n for i, n in enumerate(lights) if i % k != f),
                       tuple(n for i, n in enumerate(lights) if i % k == f)) for f in range(k))
@@ -118,7 +119,7 @@ def inner_folds(lights, folds="loo") -> tuple[tuple[tuple[str, ...], tuple[str, 
                              f"got {list(train)} / {list(val)}.")
         out.append((train, val))
     if not out:
-        raise ValueError("folds: no fold given.")
+        raise FieldError("folds", "no fold given.")
     return tuple(out)
 
 
@@ -197,22 +198,22 @@ def choose_weights(model: Model, data, cfg, *, lights=None, folds="loo", grid=No
             criterion or grid key.
     """
     if criterion not in CRITERIA:
-        raise ValueError(f"criterion: use one of {', '.join(CRITERIA)}, got {criterion!r}.")
+        raise FieldError("criterion", f"use one of {', '.join(CRITERIA)}, got {criterion!r}.")
     names = tuple(data.fit_lights)
     folds_of_data = getattr(data, "folds", None)
     if lights is None:
         if folds_of_data is not None and len(folds_of_data) > 1:
-            raise ValueError("lights: the data has several outer folds, and every light is scored in "
+            raise FieldError("lights", "the data has several outer folds, and every light is scored in "
                              "one of them; give the outer fold's training lights (nested CV).")
         lights = names
     lights = tuple(lights)
     unknown = set(lights) - set(names)
     if unknown:
-        raise ValueError(f"lights: {sorted(unknown)} have no training render (training lights: {list(names)}).")
+        raise FieldError("lights", f"{sorted(unknown)} have no training render (training lights: {list(names)}).")
     pairs = inner_folds(lights, folds)
     grid = [dict(g) for g in (grid if grid is not None else default_grid(model))]
     if not grid:
-        raise ValueError("grid: no weights to try.")
+        raise FieldError("grid", "no weights to try.")
     keys = tuple(grid[0])
     allowed = {k for t in model.terms for k in t.options if k.startswith(_PREFIX)}
     for i, g in enumerate(grid):

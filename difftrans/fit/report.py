@@ -17,9 +17,10 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .. import __version__, imageio, metrics, paramsfile
+from ..errors import FieldError
 from ..paramsfile import flatten_params
 from ..render.model import prior_from_scene
-from ..render.registry import make_model
+from ..render.registry import baseline_model, make_model, scene_kind
 from ..scene import Scene
 from .fitting import (
     FitConfig,
@@ -36,7 +37,7 @@ from .optimize import FitResult
 from .selection import Selection, candidate_passes, select
 
 __all__ = ["FitOutcome", "fit_scene", "write_outputs", "params_document", "report_document",
-           "backdrop_baseline", "fit_output_names"]
+           "baseline_fit", "clear_baseline", "fit_output_names"]
 
 
 @dataclass
@@ -69,24 +70,21 @@ def fit_scene(scene: Scene, model: str = "auto", cfg: FitConfig = FitConfig(), *
     cfg.validate()
     t0 = time.perf_counter()
     prior = prior_from_scene(scene)
-    lambert_model = make_model("lambert", prior)
+    sk = scene_kind(scene.kind)
+    lambert_model = baseline_model(scene.kind, prior)
     if model == "auto":
         if options:
-            raise ValueError("options: --model auto chooses the options itself; drop --option.")
+            raise FieldError("options", "--model auto chooses the options itself; drop --option.")
         passes = candidate_passes(scene, quick_selection) | lambert_model.passes
     else:
         passes = make_model(model, prior, **(options or {})).passes | lambert_model.passes
     data = prepare_data(scene, passes, cfg)
-    if scene.kind == "fog":
-        # Lambert does not apply to a fog; the baseline is "no fog" (the backdrop itself)
-        lambert = backdrop_baseline(data)
-    else:
-        lambert = fit_model(make_model("lambert", data.prior), data, cfg.baseline(),
-                            desc="lambert baseline", final=False)
+    # the scene kind's baseline: Lambert fitted on an object, "no fog" (the backdrop) on a fog
+    lambert = baseline_fit(data, cfg)
     selection = None
     if model == "auto":
         selection, data = select(data, cfg, quick=quick_selection, lambert=lambert,
-                                 fits={"lambert": lambert} if scene.kind != "fog" else None)
+                                 fits={sk.baseline: lambert} if sk.fitted else None)
         fit = selection.chosen
     else:
         fit = fit_model(make_model(model, data.prior, **(options or {})), data, cfg)
@@ -97,13 +95,25 @@ def fit_scene(scene: Scene, model: str = "auto", cfg: FitConfig = FitConfig(), *
     return FitOutcome(scene, data, fit, lambert, selection, cfg, time.perf_counter() - t0)
 
 
-def backdrop_baseline(data: FitData) -> ModelFit:
-    """A fog scene's baseline: the fog model with zero density (the backdrop unchanged)."""
-    import jax.numpy as jnp
+def baseline_fit(data: FitData, cfg: FitConfig) -> ModelFit:
+    """The look's baseline on ``data``'s scene (:func:`~difftrans.render.registry.scene_kind`):
+    its baseline model fitted on the folds, or rendered at its clear parameters."""
+    sk = scene_kind(data.scene.kind)
+    if not sk.fitted:
+        return clear_baseline(data)
+    return fit_model(baseline_model(sk.name, data.prior), data, cfg.baseline(),
+                     desc=f"{sk.label} baseline", final=False)
 
-    model = make_model("fog", data.prior, form="physical")
-    p = model.init(data.prior)
-    p = {"fog": p["fog"]._replace(sigma=jnp.zeros(3), inscatter=jnp.zeros(3))}
+
+def clear_baseline(data: FitData) -> ModelFit:
+    """An unfitted baseline (a fog scene's: the fog model at zero density, the backdrop
+    unchanged), from the scene kind's ``clear`` parameters."""
+    sk = scene_kind(data.scene.kind)
+    if sk.fitted:
+        raise FieldError("kind", f"a {sk.name} scene's baseline ({sk.baseline}) is fitted, not "
+                                 f"rendered at fixed parameters; use baseline_fit.")
+    model = baseline_model(sk.name, data.prior)
+    p = sk.clear(model, data.prior)
     imgs = render_named(model, p, data.inputs, data.heldout)
     res = FitResult(None, np.zeros(1), 0, True, 0.0, 0.0, 0, "none")
     return ModelFit(model, p, res, imgs, data.scorer.score(imgs), {}, 0.0,

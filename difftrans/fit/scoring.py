@@ -30,6 +30,7 @@ import numpy as np
 
 from .. import estimate as E
 from .. import metrics
+from ..errors import FieldError
 
 __all__ = ["DIRECTIONS", "direction_class", "light_angles", "Scorer", "Scores", "COVERAGE_SUPERSAMPLE",
            "LEVEL", "interval_dict"]
@@ -180,7 +181,7 @@ class Scorer:
         """Score a model's images of the scored lights (in :attr:`lights` order)."""
         imgs = self.align(images)
         if imgs.shape != self.r1.shape:
-            raise ValueError(f"images: expected {self.r1.shape} (one per scored light), got {imgs.shape}.")
+            raise FieldError("images", f"expected {self.r1.shape} (one per scored light), got {imgs.shape}.")
         maps = [E.score_maps(m, a, b, self.weight, self.exposure(i), self.ppd)
                 for i, (m, a, b) in enumerate(zip(imgs, self.r1, self.r2, strict=True))]
         sums = {k: E.tile_sums(np.stack([m[k] for m in maps]), self.weight, self.tile) for k in _MAPS}

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..errors import FieldError
 from ..render.model import Model, Prior, prior_from_scene
 from ..render.registry import Candidate, candidate_specs, make_model
 from ..scene import Scene
@@ -96,11 +97,11 @@ def select(data: FitData, cfg: FitConfig, *, quick: bool = False, fits: dict | N
     if labels is not None:
         unknown = set(labels) - {c.label for c in pool}
         if unknown:
-            raise ValueError(f"labels: unknown candidate(s) {sorted(unknown)}; "
+            raise FieldError("labels", f"unknown candidate(s) {sorted(unknown)}; "
                              f"known: {[c.label for c in pool]}.")
         pool = [c for c in pool if c.label in labels]
     if not pool:
-        raise ValueError("labels: no candidate left to select from.")
+        raise FieldError("labels", "no candidate left to select from.")
     for cand in pool:
         if cand.label not in fits:
             fits[cand.label] = fit_model(build(cand, data.scene, data.prior), data, cfg,

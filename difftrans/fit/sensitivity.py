@@ -13,7 +13,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..render.registry import make_model
+from ..errors import FieldError
+from ..render.registry import baseline_model, make_model
 from ..scene import Scene
 from ..truth import render_truth
 from .fitting import FitConfig, fit_model, prepare_data
@@ -36,14 +37,14 @@ def training_spp_sensitivity(scene: Scene, cfg: FitConfig, model: str = "wrap", 
     """
     spps = sorted(int(s) for s in spps)
     if not spps or spps[0] < 1:
-        raise ValueError(f"spps: expected training spp values >= 1, got {spps!r}.")
+        raise FieldError("spps", f"expected training spp values >= 1, got {spps!r}.")
     tol = cfg.target if tolerance is None else float(tolerance)
     base = replace(cfg, spp=spps[-1], adaptive=False, score_spp=max(cfg.min_score_spp, 2),
                    restarts=0)
     probe = make_model(model)
-    lam = make_model("lambert")
+    lam = baseline_model("object")
     data = prepare_data(scene, probe.passes | lam.passes, base)
-    probe, lam = make_model(model, data.prior), make_model("lambert", data.prior)
+    probe, lam = make_model(model, data.prior), baseline_model("object", data.prior)
     looks, ivs = [], []
     for spp in spps:
         targets = render_truth(scene, data.fit_lights, spp=spp, seed=cfg.truth_seed,

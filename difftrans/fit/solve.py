@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from ..render.constraints import (
     box_bounds,
     count_params,
@@ -76,7 +77,7 @@ def objectives(model: Model, loss: str, smoothness: float = 0.0, coords: str = "
     functions (so the same compiled steps) serve every fold."""
     cons = model.constraints
     if coords not in ("u", "box"):
-        raise ValueError(f"coords: use 'u' or 'box', got {coords!r}.")
+        raise FieldError("coords", f"use 'u' or 'box', got {coords!r}.")
 
     def params_of(x):
         return to_constrained(cons, x) if coords == "u" else from_box(cons, x)
@@ -180,7 +181,13 @@ def run_fit(model: Model, data, cfg, lights, p0: dict, desc: str = "fit",
         res = run_optimizer(name, objective, residual_fn, x0, jdata, steps=cfg.steps, lr=cfg.lr,
                             tol=cfg.tol, desc=desc, bounds=bounds, offset=float(jdata.offset),
                             scale_fn=_sum_of_squares(objective))
-    return res, (from_box(cons, res.u) if box else to_constrained(cons, res.u))
+    if box:
+        # projected onto the box: an optimiser's last step may leave a coordinate a rounding
+        # error outside it (jaxopt's L-BFGS-B returned −5.6e-14 for a bound at 0), which would
+        # make a ramp value negative and the params document invalid
+        res.u = jax.tree.map(lambda z, lo, hi: jnp.clip(z, lo, hi), res.u, *bounds)
+        return res, from_box(cons, res.u)
+    return res, to_constrained(cons, res.u)
 
 
 def loss_at(model: Model, data, cfg, lights, params: dict) -> float:

@@ -29,6 +29,7 @@ import numpy as np
 
 from .. import defaults
 from ..cache import ArrayCache, make_key
+from ..errors import FieldError
 from ..render.buffers import (
     Buffers,
     LightExact,
@@ -79,7 +80,7 @@ def check_passes(passes) -> frozenset:
     passes = frozenset(passes) | {"screen"}
     unknown = passes - PASSES
     if unknown:
-        raise ValueError(f"passes: unknown pass(es) {', '.join(sorted(unknown))}; known: "
+        raise FieldError("passes", f"unknown pass(es) {', '.join(sorted(unknown))}; known: "
                          f"{', '.join(sorted(PASSES))}.")
     return passes
 
@@ -211,7 +212,7 @@ def build_light_inputs(scene: Scene, lights, passes, opts: PassOptions = PassOpt
     _check_watertight(scene, passes)
     lights = [scene.light(lt) if isinstance(lt, str) else lt for lt in lights]
     if not lights:
-        raise ValueError("lights: need at least one light to build per-light inputs.")
+        raise FieldError("lights", "need at least one light to build per-light inputs.")
     items = [_light_input(scene, lt, passes, opts) for lt in lights]
     return jax.tree.map(lambda *x: jnp.stack(x), *items)
 

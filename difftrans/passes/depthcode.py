@@ -16,13 +16,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import FieldError
+
 __all__ = ["quantize_depth", "encoded_thickness", "max_depth_complexity", "channel_bits"]
 
 
 def channel_bits(bits: int) -> int:
     """Bits of depth per colour channel (bits must be 3·k with 3 ≤ k ≤ 8)."""
     if bits % 3 or not 9 <= bits <= 24:
-        raise ValueError(f"bits: RGB-encoded depth uses 3 channels, so bits must be a multiple of "
+        raise FieldError("bits", f"RGB-encoded depth uses 3 channels, so bits must be a multiple of "
                          f"3 from 9 to 24, got {bits}.")
     return bits // 3
 

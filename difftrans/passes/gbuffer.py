@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import FieldError
 from ..meshes import MeshData
 from ..scene import Light, Scene
 from ..truth.mitsuba_scene import camera_inside
@@ -80,7 +81,7 @@ def screen_buffers(rc: RayCaster, supersample: int = 1, curvature: bool = False)
     w, h = scene.resolution
     k = int(supersample)
     if k < 1 or k > 8:
-        raise ValueError(f"supersample: sub-samples per pixel side must be 1..8, got {supersample!r}.")
+        raise FieldError("supersample", f"sub-samples per pixel side must be 1..8, got {supersample!r}.")
     o, d = rc.camera_rays(k)
     hv = rc.first_hit(o, d, target="volume")
     t_op = rc.opaque_depth(o, d)

@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from ..errors import FieldError
 from ..scene import Light, Scene
 from .gbuffer import interpolate, occluder_sphere
 from .raycast import RayCaster
@@ -96,7 +97,7 @@ def render_light_map(rc: RayCaster, light: Light, resolution: int = 512, *,
         Arrays of a :class:`~difftrans.render.buffers.LightMap`.
     """
     if not isinstance(resolution, int | np.integer) or resolution < 2 or resolution > 8192:
-        raise ValueError(f"shadow_resolution: texels per side must be 2..8192, got {resolution!r}.")
+        raise FieldError("shadow_resolution", f"texels per side must be 2..8192, got {resolution!r}.")
     fr = light_frame(rc.scene, light)
     o, d = texel_rays(fr, int(resolution))
     hv = rc.first_hit(o, d, target="volume")
@@ -118,7 +119,7 @@ def render_light_map(rc: RayCaster, light: Light, resolution: int = 512, *,
         nrm = np.where(closer[:, None], hs.n_geo, nrm)
         uv = np.where(closer[:, None], 0.0, uv)  # an opaque solid has no atlas
     elif occluders not in ("volume", "all"):
-        raise ValueError(f"occluders: use 'volume' or 'all', got {occluders!r}.")
+        raise FieldError("occluders", f"use 'volume' or 'all', got {occluders!r}.")
     hit = np.isfinite(t)
     depth = np.where(hit, t, fr["far"])
     nrm = np.where(hit[:, None], nrm, 0.0)

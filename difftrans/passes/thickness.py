@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import FieldError
 from ..meshes import MeshData
 from .gbuffer import interpolate, welded_index
 from .raycast import RayCaster
@@ -47,7 +48,7 @@ def hemisphere_directions(k: int) -> np.ndarray:
     """[K, 3] cosine-weighted unit directions about +z: the golden-angle spiral r_i = √((i + ½)/K),
     φ_i = i·(3 − √5)π on the unit disk, lifted to z = √(1 − r²) (Malley's method)."""
     if k < 1:
-        raise ValueError(f"thickness_rays: need at least one ray per vertex, got {k}.")
+        raise FieldError("thickness_rays", f"need at least one ray per vertex, got {k}.")
     i = np.arange(k)
     r = np.sqrt((i + 0.5) / k)
     phi = i * _GOLDEN

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from ..errors import FieldError
 from ..meshes import MeshData
 from .gbuffer import vertex_curvature
 
@@ -117,11 +118,11 @@ def uv_maps(mesh: MeshData, resolution: int = 256, curvature: bool = False) -> d
         ValueError: resolution outside 8..4096, or the atlas covers no texel.
     """
     if not isinstance(resolution, int | np.integer) or not 8 <= resolution <= 4096:
-        raise ValueError(f"uv_resolution: texels per side must be 8..4096, got {resolution!r}.")
+        raise FieldError("uv_resolution", f"texels per side must be 8..4096, got {resolution!r}.")
     n = int(resolution)
     face, bary, covered = rasterize_uv(mesh, n)
     if not covered.any():
-        raise ValueError("uv: the mesh's UV atlas covers no texel; check mesh.uv.")
+        raise FieldError("uv", "the mesh's UV atlas covers no texel; check mesh.uv.")
     f = np.where(covered, face, 0).reshape(-1)
     b = bary.reshape(-1, 2)
     tri = mesh.faces[f]

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import shadowmap
 from .constraints import MonotoneDecreasing, Positive
 from .diffuse import BIAS_OPTION
@@ -138,11 +139,11 @@ def transmission_term(profile: str = "ramp", ramp_size: int = 8, t_max: float | 
     if profile not in TRANSMISSION_PROFILES:
         raise ValueError(f"transmission profile: use one of {TRANSMISSION_PROFILES}, got {profile!r}.")
     if thickness not in THICKNESS_SOURCES:
-        raise ValueError(f"thickness: use one of {THICKNESS_SOURCES}, got {thickness!r}.")
+        raise FieldError("thickness", f"use one of {THICKNESS_SOURCES}, got {thickness!r}.")
     if filtering not in ("bilinear", "nearest"):
-        raise ValueError(f"filtering: use 'bilinear' or 'nearest', got {filtering!r}.")
+        raise FieldError("filtering", f"use 'bilinear' or 'nearest', got {filtering!r}.")
     if profile == "ramp" and ramp_size < 1:
-        raise ValueError(f"ramp_size: need >= 1 texel, got {ramp_size}.")
+        raise FieldError("ramp_size", f"need >= 1 texel, got {ramp_size}.")
     t_max = float(t_max if t_max is not None else T_MAX_DEFAULT)
     passes = {"depth_map"} if thickness == "map" else {"exact"}
     if profile == "ramp":

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from .constraints import MonotoneIncreasing, Unit
 from .model import SHADOW_BIAS, Prior, front_visibility, screen_visibility
 from .profiles import ENGINES, engine_block, error, field, gltf_block, opaque_blocks, wrap_fit
@@ -88,7 +89,7 @@ def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
     if variant not in WRAP_VARIANTS:
         raise ValueError(f"wrap variant: use one of {WRAP_VARIANTS}, got {variant!r}.")
     if variant == "baked" and ramp_size < 2:
-        raise ValueError(f"ramp_size: a baked wrap ramp needs >= 2 texels, got {ramp_size}.")
+        raise FieldError("ramp_size", f"a baked wrap ramp needs >= 2 texels, got {ramp_size}.")
     passes = frozenset({"shadow_map"} if shadows else set())
 
     if variant == "baked":

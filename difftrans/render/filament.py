@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import shadowmap
 from .constraints import Positive, Unit
 from .depthmap import T_MAX_DEFAULT
@@ -100,7 +101,7 @@ def filament_term(thickness: str = "constant", shadows: bool = True, bias: float
         bias: shadow-map and depth-map bias, mm.
     """
     if thickness not in THICKNESS_MODES:
-        raise ValueError(f"thickness: use one of {', '.join(THICKNESS_MODES)}, got {thickness!r}.")
+        raise FieldError("thickness", f"use one of {', '.join(THICKNESS_MODES)}, got {thickness!r}.")
     colour = Param((3,), Unit(), "unitless", "Filament subsurfaceColor, linear RGB (0..1)")
     power = Param((1,), Positive(), "unitless",
                   "Filament subsurfacePower p: forward lobe exp2(saturate(v.-l) p - p)")

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from .constraints import MonotoneDecreasing, MonotoneIncreasing, Positive
 from .lights import incident
 from .model import Prior
@@ -30,7 +31,8 @@ from .profiles import ENGINES, engine_block, field, rounded
 from .ramps import ramp_lookup, ramp_positions
 from .term import Axis, Option, Param, Term, TermKind
 
-__all__ = ["PhysicalFog", "RampFog", "AdditiveFog", "fog_term", "FOG_FORMS", "FOG", "FOG_T_MAX_DEFAULT"]
+__all__ = ["PhysicalFog", "RampFog", "AdditiveFog", "fog_term", "clear", "FOG_FORMS", "FOG",
+           "FOG_T_MAX_DEFAULT"]
 
 FOG_FORMS = ("physical", "ramp", "ramp_add")
 #: view thickness the ramps span without a scene prior, mm
@@ -66,13 +68,24 @@ def _guess(prior: Prior, form: str, k: int, t_max: float):
     return AdditiveFog(jnp.asarray(lin, jnp.float32))
 
 
+def clear(term: Term, prior) -> PhysicalFog | RampFog | AdditiveFog:
+    """The term's parameters at which the fog is not there: the backdrop passes unchanged and
+    nothing is scattered in (a fog scene's baseline, "no fog")."""
+    p = term.init(prior)
+    if term.options["form"] == "physical":
+        return p._replace(sigma=jnp.zeros_like(p.sigma), inscatter=jnp.zeros_like(p.inscatter))
+    if term.options["form"] == "ramp":
+        return RampFog(jnp.ones_like(p.extinction), jnp.zeros_like(p.inscatter))
+    return AdditiveFog(jnp.zeros_like(p.ramp))
+
+
 def fog_term(form: str = "physical", ramp_size: int = 8, t_max: float | None = None,
              name: str = "fog") -> Term:
     """The volume-fog term (it draws the whole image, backdrop included)."""
     if form not in FOG_FORMS:
         raise ValueError(f"fog form: use one of {FOG_FORMS}, got {form!r}.")
     if form != "physical" and ramp_size < 1:
-        raise ValueError(f"ramp_size: need >= 1 texel, got {ramp_size}.")
+        raise FieldError("ramp_size", f"need >= 1 texel, got {ramp_size}.")
     t_max = float(t_max if t_max is not None else FOG_T_MAX_DEFAULT)
     axis = (Axis("view_thickness", "mm", 0.0, t_max),)
     if form == "physical":

@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import shadowmap
 from .constraints import MonotoneIncreasing, Positive, Unit
 from .diffuse import albedo_guess
@@ -90,9 +91,9 @@ def hdrp_term(mode: str = "thick", shrink: float = SHADOW_BIAS, filtering: str =
         filtering: thick mode: ``bilinear`` or ``nearest`` depth-map taps.
     """
     if mode not in MODES:
-        raise ValueError(f"mode: use one of {', '.join(MODES)}, got {mode!r}.")
+        raise FieldError("mode", f"use one of {', '.join(MODES)}, got {mode!r}.")
     if filtering not in FILTERS:
-        raise ValueError(f"filtering: use 'bilinear' or 'nearest', got {filtering!r}.")
+        raise FieldError("filtering", f"use 'bilinear' or 'nearest', got {filtering!r}.")
     thick = mode == "thick"
     cons = HDRPTransmission(
         Param((3,), Unit(), "unitless", "A = albedo x Transmission Tint: T(0)"),

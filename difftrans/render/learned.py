@@ -64,6 +64,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import shadowmap
 from .constraints import Positive, Real
 from .depthmap import T_MAX_DEFAULT, t_max_prior
@@ -193,11 +194,11 @@ def learned_term(width: int = 32, depth: int = 2, n_blur: int = 4, blur_mm: floa
         bias: shadow- and depth-map bias, mm.
     """
     if edge not in EDGES:
-        raise ValueError(f"edge: use one of {EDGES}, got {edge!r}.")
+        raise FieldError("edge", f"use one of {EDGES}, got {edge!r}.")
     if relative not in RELATIVE:
-        raise ValueError(f"relative: use one of {RELATIVE}, got {relative!r}.")
+        raise FieldError("relative", f"use one of {RELATIVE}, got {relative!r}.")
     if stretch and levels < 2:
-        raise ValueError(f"levels: the stretch correction needs >= 2 density levels, got {levels}.")
+        raise FieldError("levels", f"the stretch correction needs >= 2 density levels, got {levels}.")
     width, depth, n_blur = int(width), int(depth), int(n_blur)
     t_max = float(t_max if t_max is not None else T_MAX_DEFAULT)
     n_in, n_q = n_features(n_blur), n_quantities(n_blur)

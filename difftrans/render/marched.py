@@ -46,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import shadowmap
 from .constraints import Bounded, Positive, Unit
 from .diffuse import BIAS_OPTION
@@ -129,14 +130,14 @@ def marched_term(samples: int = 8, mfp: float = MFP_DEFAULT, s_max: float | None
         bias: depth bias subtracted from the light-side path length, mm.
     """
     if phase not in PHASES:
-        raise ValueError(f"phase: use one of {', '.join(PHASES)}, got {phase!r}.")
+        raise FieldError("phase", f"use one of {', '.join(PHASES)}, got {phase!r}.")
     if not (isinstance(samples, int) and samples >= 1):
-        raise ValueError(f"samples: need a whole number >= 1, got {samples!r}.")
+        raise FieldError("samples", f"need a whole number >= 1, got {samples!r}.")
     if not mfp > 0:
-        raise ValueError(f"mfp: the march's reach must be > 0 mean free paths, got {mfp!r}.")
+        raise FieldError("mfp", f"the march's reach must be > 0 mean free paths, got {mfp!r}.")
     s_max = float(s_max if s_max is not None else S_MAX_DEFAULT)
     if not s_max > 0:
-        raise ValueError(f"s_max: the longest march must be > 0 mm, got {s_max!r}.")
+        raise FieldError("s_max", f"the longest march must be > 0 mm, got {s_max!r}.")
     sig = Param((3,), Positive(floor=1e-3), "1/mm", "extinction sigma_t of the marched medium")
     alb = Param((3,), Unit(), "unitless", "single-scattering albedo sigma_s / sigma_t")
     if phase == "hg":

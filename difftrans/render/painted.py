@@ -55,6 +55,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import shadowmap
 from .constraints import MonotoneDecreasing, Positive
 from .depthmap import (
@@ -118,7 +119,7 @@ def params_class(profile: str, layers: int):
     try:
         return _CLASSES[(profile, layers)]
     except KeyError:
-        raise ValueError(f"painted_maps: profile must be one of {TRANSMISSION_PROFILES} and layers "
+        raise FieldError("painted_maps", f"profile must be one of {TRANSMISSION_PROFILES} and layers "
                          f"one of {LAYERS}, got {profile!r}, {layers!r}.") from None
 
 
@@ -205,21 +206,21 @@ def painted_term(profile: str = "ramp", ramp_size: int = 8, t_max: float | None 
         smooth_maps: the smoothness weight λ of the maps' first differences (0: no penalty).
     """
     if profile not in TRANSMISSION_PROFILES:
-        raise ValueError(f"profile: use one of {', '.join(TRANSMISSION_PROFILES)}, got {profile!r}.")
+        raise FieldError("profile", f"use one of {', '.join(TRANSMISSION_PROFILES)}, got {profile!r}.")
     if filtering not in ("bilinear", "nearest"):
-        raise ValueError(f"filtering: use 'bilinear' or 'nearest', got {filtering!r}.")
+        raise FieldError("filtering", f"use 'bilinear' or 'nearest', got {filtering!r}.")
     if profile == "ramp" and not (isinstance(ramp_size, int) and ramp_size >= 1):
-        raise ValueError(f"ramp_size: need a whole number >= 1 of ramp texels, got {ramp_size!r}.")
+        raise FieldError("ramp_size", f"need a whole number >= 1 of ramp texels, got {ramp_size!r}.")
     if not (isinstance(map_size, int) and map_size >= 2):
-        raise ValueError(f"map_size: a map needs a whole number >= 2 of texels per side, got "
+        raise FieldError("map_size", f"a map needs a whole number >= 2 of texels per side, got "
                          f"{map_size!r}.")
     if layers not in LAYERS:
-        raise ValueError(f"layers: use 1 (surface) or 2 (surface and interior), got {layers!r}.")
+        raise FieldError("layers", f"use 1 (surface) or 2 (surface and interior), got {layers!r}.")
     if not smooth_maps >= 0:
-        raise ValueError(f"smooth_maps: the smoothness weight must be >= 0, got {smooth_maps!r}.")
+        raise FieldError("smooth_maps", f"the smoothness weight must be >= 0, got {smooth_maps!r}.")
     t_max = float(t_max if t_max is not None else T_MAX_DEFAULT)
     if not t_max > 0:
-        raise ValueError(f"t_max: the thickness the ramp spans must be > 0 mm, got {t_max!r}.")
+        raise FieldError("t_max", f"the thickness the ramp spans must be > 0 mm, got {t_max!r}.")
     k = int(map_size)
     prefixes = _prefixes(layers)
     axes = map_axes(k)

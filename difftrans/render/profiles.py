@@ -52,6 +52,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import FieldError
+
 __all__ = ["searchlight_scale", "burley_d_from_variance", "profile_settings", "kernel_profile",
            "rounded",
            # units
@@ -201,7 +203,7 @@ def kernel_burley_d(kernel: str, p) -> tuple[np.ndarray, bool, np.ndarray, str]:
     if kernel == "gaussians":
         d, ks = moment_matched_burley(p.variances, p.weights)
         return d, False, ks, "moment-matched to the fitted sum of Gaussians (sum_j w_jc v_j = 7 d_c^2)"
-    raise ValueError(f"kernel: no profile mapping for {kernel!r}; use burley, gauss or gaussians.")
+    raise FieldError("kernel", f"no profile mapping for {kernel!r}; use burley, gauss or gaussians.")
 
 
 def _kernel_cdf(kernel: str, p, r) -> np.ndarray:
@@ -462,7 +464,7 @@ def field(value, exact: bool, *, unit: str | None = None, err=None, note: str | 
         ValueError: an approximate field without its error.
     """
     if not exact and err is None:
-        raise ValueError("err: an approximate engine field needs its error (a number or the reason).")
+        raise FieldError("err", "an approximate engine field needs its error (a number or the reason).")
     out = {"value": _json(value), "exact": bool(exact)}
     if unit:
         out["unit"] = unit
@@ -481,7 +483,7 @@ def engine_block(engine: str, fields: dict, *, derived: str = "", notes=()) -> d
     """A block of one engine's settings: ``{"engine", "source", "fields", "exact",
     "derived_from", "notes"}``; ``exact`` when every field is."""
     if engine not in ENGINES:
-        raise ValueError(f"engine: unknown engine {engine!r}; use one of {', '.join(ENGINES)}.")
+        raise FieldError("engine", f"unknown engine {engine!r}; use one of {', '.join(ENGINES)}.")
     label, source = ENGINES[engine]
     return {"engine": label, "source": source, "fields": fields,
             "exact": all(f["exact"] for f in fields.values()), "derived_from": derived,

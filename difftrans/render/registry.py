@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
+from ..errors import FieldError
 from . import (
     depthmap,
     diffuse,
@@ -45,7 +46,8 @@ from . import (
 from .model import Model, Prior
 from .term import Option, TermKind
 
-__all__ = ["KINDS", "kind", "kinds", "parent_model", "Use", "ModelSpec", "Candidate", "MODELS", "MODEL_NAMES", "make_model",
+__all__ = ["KINDS", "kind", "kinds", "parent_model", "SceneKind", "SCENE_KINDS", "scene_kind",
+           "baseline_model", "Use", "ModelSpec", "Candidate", "MODELS", "MODEL_NAMES", "make_model",
            "model_options", "parse_model_options", "option_strings", "candidate_specs",
            "models_markdown", "spec"]
 
@@ -171,7 +173,7 @@ class ModelSpec:
             users = [u for u in self.uses if k in u.exposed()]
             if not any(u.active(chosen) for u in users):
                 cond = " or ".join(f"{u.when[0]} = {u.when[1]!r}" for u in users if u.when)
-                raise ValueError(f"{k}: applies only when {cond}.")
+                raise FieldError(k, f"applies only when {cond}.")
         return out
 
     def build(self, prior: Prior | None, given: Mapping) -> Model:
@@ -334,7 +336,7 @@ MODEL_NAMES = tuple(MODELS)
 def spec(name: str) -> ModelSpec:
     """The registered model ``name``; ValueError naming the choices otherwise."""
     if name not in MODELS:
-        raise ValueError(f"model: unknown model {name!r}; choose one of {', '.join(MODEL_NAMES)} "
+        raise FieldError("model", f"unknown model {name!r}; choose one of {', '.join(MODEL_NAMES)} "
                          "(or 'auto' for model selection in `difftrans fit`).")
     return MODELS[name]
 
@@ -409,3 +411,51 @@ def parent_model(model: Model, prior: Prior | None = None) -> Model | None:
     opts = {k: model.options.get(k, o.default) for k, o in spec.options().items()}
     name, popts = spec.parent(opts)
     return make_model(name, prior, **popts)
+
+
+@dataclass(frozen=True)
+class SceneKind:
+    """What a kind of scene (:attr:`~difftrans.scene.Scene.kind`) needs of the models: the
+    baseline its look is measured against.
+
+    Attributes:
+        name: ``object`` or ``fog``.
+        baseline: the baseline's model (of :data:`MODELS`).
+        label: the baseline's name in reports and tables.
+        baseline_options: the baseline model's options.
+        clear: None: the baseline is fitted like any family (Lambert on an object); else
+            ``(model, prior) -> params`` at which the baseline model adds nothing (a fog at zero
+            density: the backdrop itself), rendered, never fitted.
+    """
+
+    name: str
+    baseline: str
+    label: str
+    baseline_options: Mapping = field(default_factory=dict)
+    clear: Callable | None = None
+
+    @property
+    def fitted(self) -> bool:
+        """Whether the baseline is a fit (else the scene's own backdrop, rendered)."""
+        return self.clear is None
+
+
+#: the kinds of scene: an object (Lambert's look is 0) and a fog volume (no fog is 0)
+SCENE_KINDS: dict[str, SceneKind] = {k.name: k for k in (
+    SceneKind("object", "lambert", "lambert"),
+    SceneKind("fog", "fog", "no fog (backdrop)", {"form": "physical"},
+              clear=lambda model, prior: {t.name: fog.clear(t, prior) for t in model.terms}),
+)}
+
+
+def scene_kind(name: str) -> SceneKind:
+    """The scene kind ``name``; ``FieldError`` for an unknown one."""
+    if name not in SCENE_KINDS:
+        raise FieldError("kind", f"unknown scene kind {name!r}; use one of {', '.join(SCENE_KINDS)}.")
+    return SCENE_KINDS[name]
+
+
+def baseline_model(kind: str, prior: Prior | None = None) -> Model:
+    """The baseline model of the scene kind ``kind`` (built with ``prior``)."""
+    sk = scene_kind(kind)
+    return make_model(sk.baseline, prior, **sk.baseline_options)

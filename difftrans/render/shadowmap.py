@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ..errors import FieldError
 from .buffers import LightMap
 from .numerics import safe_div, safe_norm
 from .sampling import bilinear, flat_lookup, nearest
@@ -52,7 +53,7 @@ def sample_depth(lm: LightMap, p, filtering: str = "bilinear"):
         return bilinear(lm.depth, xy, mode="border", fill=lm.far)
     if filtering == "nearest":
         return nearest(lm.depth, xy, mode="border", fill=lm.far)
-    raise ValueError(f"filtering: use 'bilinear' or 'nearest', got {filtering!r}.")
+    raise FieldError("filtering", f"use 'bilinear' or 'nearest', got {filtering!r}.")
 
 
 def depth_thickness(lm: LightMap, p, bias=0.0, filtering: str = "bilinear"):

@@ -65,6 +65,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import erf
 
+from ..errors import FieldError
 from .constraints import Positive, Unit
 from .diffuse import ALBEDO, BIAS_OPTION, albedo_guess, shadows_option
 from .model import SHADOW_BIAS, Prior, screen_visibility
@@ -176,7 +177,7 @@ def kernel_weights(params, profile: str, taps: int):
         w = _burley_cells(jnp.asarray(lo, dtype), jnp.asarray(hi, dtype), params.d,
                           params.width[0] / 3.0)
     else:
-        raise ValueError(f"profile: use one of {', '.join(PROFILES)}, got {profile!r}.")
+        raise FieldError("profile", f"use one of {', '.join(PROFILES)}, got {profile!r}.")
     centre = jnp.zeros((taps, 1), dtype).at[taps // 2].set(1.0)
     # the centre cell always has mass unless it underflows (Burley at sss_width 0: every tap
     # then sits on the centre pixel, so any normalised kernel is the identity)
@@ -268,9 +269,9 @@ def ssss_term(profile: str = "gaussians", taps: int = 17, correction: float = 1.
               shadows: bool = True, bias: float = SHADOW_BIAS, name: str = "ssss") -> Term:
     """The separable screen-space SSS term (see the module docstring for the options)."""
     if profile not in PROFILES:
-        raise ValueError(f"profile: use one of {', '.join(PROFILES)}, got {profile!r}.")
+        raise FieldError("profile", f"use one of {', '.join(PROFILES)}, got {profile!r}.")
     if taps < 3 or taps % 2 == 0:
-        raise ValueError(f"taps: need an odd number of taps >= 3 (the reference ships 11, 17, "
+        raise FieldError("taps", f"need an odd number of taps >= 3 (the reference ships 11, 17, "
                          f"25), got {taps}.")
     strength = Param((3,), Unit(), "unitless", "share of the lit diffuse blurred per pass "
                      "(the reference's strength; Unreal's SubsurfaceColor)")

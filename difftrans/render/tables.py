@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import FieldError
 from .term import Axis
 
 __all__ = ["Lut", "lut_value_scale", "param_tables", "table_of", "atlas_table"]
@@ -100,7 +101,7 @@ def table_of(name: str, param: str, values, axes: tuple, value: str, source: str
         ku, kv, kw = arr.shape[:3]
         data = np.transpose(arr, (2, 1, 0, 3)).reshape(kw * kv, ku, arr.shape[3]).copy()
         return Lut(name, param, data, axes[0], axes[1], value, source, note, axes[2], kw)
-    raise ValueError(f"{param}: a lookup table has one, two or three axes, got {len(axes)}.")
+    raise FieldError(param, f"a lookup table has one, two or three axes, got {len(axes)}.")
 
 
 def atlas_table(data: np.ndarray, slices: int) -> np.ndarray:

@@ -47,6 +47,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ..errors import FieldError
 from .constraints import Constraint
 
 __all__ = ["Option", "Axis", "Param", "GLPost", "GLNeeds", "Nesting", "Term", "TermKind", "freeze"]
@@ -103,31 +104,31 @@ class Option:
         if self.type == "bool":
             if isinstance(value, bool):
                 return value
-            raise ValueError(f"{n}: expected true or false, got {value!r}.")
+            raise FieldError(n, f"expected true or false, got {value!r}.")
         if self.type == "str":
             if not isinstance(value, str) or (self.choices and value not in self.choices):
-                raise ValueError(f"{n}: use one of {', '.join(self.choices)}, got {value!r}.")
+                raise FieldError(n, f"use one of {', '.join(self.choices)}, got {value!r}.")
             return value
         if self.type == "int_pair":
             if not isinstance(value, list | tuple) or len(value) != 2:
-                raise ValueError(f"{n}: expected two whole numbers, e.g. [16, 8], got {value!r}.")
+                raise FieldError(n, f"expected two whole numbers, e.g. [16, 8], got {value!r}.")
             return tuple(self._number(v, int, f"{n}[{i}]") for i, v in enumerate(value))
         return self._number(value, int if self.type == "int" else float, n)
 
     def _number(self, value, typ, n):
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"{n}: expected {'a whole number' if typ is int else 'a number'}"
+            raise FieldError(n, f"expected {'a whole number' if typ is int else 'a number'}"
                              f"{self._range()}, got {value!r}.")
         if not math.isfinite(value):
-            raise ValueError(f"{n}: expected a finite number{self._range()}, got {value!r}.")
+            raise FieldError(n, f"expected a finite number{self._range()}, got {value!r}.")
         if typ is int:
             if float(value) != int(value):
-                raise ValueError(f"{n}: expected a whole number{self._range()}, got {value!r}.")
+                raise FieldError(n, f"expected a whole number{self._range()}, got {value!r}.")
             value = int(value)
         else:
             value = float(value)
         if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
-            raise ValueError(f"{n}: must be in{self._range()}, got {value!r}.")
+            raise FieldError(n, f"must be in{self._range()}, got {value!r}.")
         return value
 
     def _range(self) -> str:

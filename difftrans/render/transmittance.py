@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import shadowmap
 from .constraints import Positive, Unit
 from .diffuse import albedo_guess
@@ -126,11 +127,11 @@ def transmittance_term(profile: str = "skin", width: float = 3.0, boost: float =
         filtering: ``bilinear`` or ``nearest`` depth-map taps.
     """
     if profile not in PROFILES:
-        raise ValueError(f"profile: use one of {', '.join(PROFILES)}, got {profile!r}.")
+        raise FieldError("profile", f"use one of {', '.join(PROFILES)}, got {profile!r}.")
     if filtering not in FILTERS:
-        raise ValueError(f"filtering: use 'bilinear' or 'nearest', got {filtering!r}.")
+        raise FieldError("filtering", f"use 'bilinear' or 'nearest', got {filtering!r}.")
     if not width > 0:
-        raise ValueError(f"width: the profile width must be > 0 mm, got {width!r}.")
+        raise FieldError("width", f"the profile width must be > 0 mm, got {width!r}.")
     tr = Param((1,), Unit(), "unitless", "translucency (0..1): s = 8.25 (1 - translucency) / width")
     if profile == "skin":
         tint = Param((3,), Unit(), "unitless", "tint: the colour the transmitted light is "

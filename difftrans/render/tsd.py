@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import kernels, shadowmap
 from .constraints import Positive, Simplex, Unit
 from .diffuse import ALBEDO, BIAS_OPTION, albedo_guess, shadows_option
@@ -123,7 +124,7 @@ def prepare_blur(params, kernel: str, uv, *, stretch: bool = True, edge: str = "
     """The light-independent part of the blur: kernel spectra per density level [M, 2N, N+1, 3],
     the blurred normalisation weights [M, G, N, N, 3] and each texel's level weights [M, N, N]."""
     if edge not in EDGES:
-        raise ValueError(f"edge: use one of {EDGES}, got {edge!r}.")
+        raise FieldError("edge", f"use one of {EDGES}, got {edge!r}.")
     n = uv.mask.shape[0]
     fy, fx = kernels.frequency_axes(n)
     scales, hat = _scales(uv, stretch, levels)
@@ -206,11 +207,11 @@ def tsd_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stretch:
     if kernel not in KERNELS:
         raise ValueError(f"tsd kernel: use one of {KERNELS}, got {kernel!r}.")
     if edge not in EDGES:
-        raise ValueError(f"edge: use one of {EDGES}, got {edge!r}.")
+        raise FieldError("edge", f"use one of {EDGES}, got {edge!r}.")
     if kernel == "gaussians" and n_gauss < 1:
-        raise ValueError(f"n_gauss: need >= 1 Gaussian, got {n_gauss}.")
+        raise FieldError("n_gauss", f"need >= 1 Gaussian, got {n_gauss}.")
     if stretch and levels < 2:  # one level spans no density range (0/0 in the level weights)
-        raise ValueError(f"levels: the stretch correction needs >= 2 density levels, got {levels}.")
+        raise FieldError("levels", f"the stretch correction needs >= 2 density levels, got {levels}.")
     mix_p = Param((3,) if mix else (0,), Unit(), "unitless",
                   "share of the sharp irradiance mixed back in")
     if kernel == "gauss":

@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import shadowmap
 from .constraints import Positive, Unit
 from .diffuse import BIAS_OPTION
@@ -180,7 +181,7 @@ def tsd_tsm_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stre
     """TSD with translucent shadow maps (module docstring); the TSD options are tsd's,
     ``trans_bias`` the depth-map bias of the thickness (mm)."""
     if kernel not in TSM_KERNELS:
-        raise ValueError(f"kernel: translucent shadow maps need a sum of Gaussians (use one of "
+        raise FieldError("kernel", f"translucent shadow maps need a sum of Gaussians (use one of "
                          f"{', '.join(TSM_KERNELS)}), got {kernel!r}.")
     inner = tsd_term(kernel=kernel, n_gauss=n_gauss, mix=mix, stretch=stretch, edge=edge,
                      shadows=shadows, bias=bias, levels=levels, name=name)

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from .constraints import Unit
 from .diffuse import ALBEDO, BIAS_OPTION, albedo_guess, shadows_option
 from .model import SHADOW_BIAS, Prior, front_visibility
@@ -91,9 +92,9 @@ def twosided_term(lobe: str = "ggx", lobe_alpha: float = UNREAL_LOBE_ALPHA, shad
         bias: shadow-map depth bias, mm.
     """
     if lobe not in LOBES:
-        raise ValueError(f"lobe: use one of {', '.join(LOBES)}, got {lobe!r}.")
+        raise FieldError("lobe", f"use one of {', '.join(LOBES)}, got {lobe!r}.")
     if not 0.0 < lobe_alpha <= 1.0:
-        raise ValueError(f"lobe_alpha: the GGX alpha must be in (0, 1], got {lobe_alpha!r}.")
+        raise FieldError("lobe_alpha", f"the GGX alpha must be in (0, 1], got {lobe_alpha!r}.")
     cons = TwoSidedParams(
         ALBEDO, Param((3,), Unit(), "unitless", "per-channel wrap w (Unreal: 0.5 in every channel)"),
         Param((3,), Unit(), "unitless", "transmission colour of the back side, linear RGB (0..1)"))

@@ -78,6 +78,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
 from . import shadowmap
 from .buffers import Buffers, LightInput, LightMap, Screen
 from .constraints import MonotoneIncreasing, Positive
@@ -162,7 +163,7 @@ def smoothness_penalty(table, weights):
     """
     n_axes = table.ndim - 1
     if len(weights) != n_axes:
-        raise ValueError(f"weights: need one weight per table axis ({n_axes}), got {len(weights)}.")
+        raise FieldError("weights", f"need one weight per table axis ({n_axes}), got {len(weights)}.")
     total = 0.0
     for a in range(n_axes):
         total = total + weights[a] * _second_difference_ms(table, a)
@@ -176,7 +177,7 @@ def smoothness_residuals(table, weights):
     model stays linear."""
     n_axes = table.ndim - 1
     if len(weights) != n_axes:
-        raise ValueError(f"weights: need one weight per table axis ({n_axes}), got {len(weights)}.")
+        raise FieldError("weights", f"need one weight per table axis ({n_axes}), got {len(weights)}.")
     out = [jnp.zeros((0,), table.dtype)]
     for a in range(n_axes):
         n = table.shape[a]
@@ -237,12 +238,12 @@ def vlut_term(table_size: tuple[int, int] = (16, 8), slices: int = 0,
         shadows: front-side shadow-map visibility; bias: shadow- and depth-map bias, mm.
     """
     if vl_form not in VL_FORMS:
-        raise ValueError(f"vl_form: use one of {VL_FORMS}, got {vl_form!r}.")
+        raise FieldError("vl_form", f"use one of {VL_FORMS}, got {vl_form!r}.")
     k_nl, k_vl = (int(k) for k in table_size)
     if k_nl < 2 or k_vl < 2:
-        raise ValueError(f"table_size: the table needs >= 2 texels per axis, got {list(table_size)}.")
+        raise FieldError("table_size", f"the table needs >= 2 texels per axis, got {list(table_size)}.")
     if slices == 1:
-        raise ValueError("slices: a thickness axis needs >= 2 slices (0 switches it off), got 1.")
+        raise FieldError("slices", "a thickness axis needs >= 2 slices (0 switches it off), got 1.")
     t_max = float(t_max if t_max is not None else T_MAX_DEFAULT) if slices else 0.0
     poly = vl_form == "poly"
     degree = int(vl_degree) if poly else 0
@@ -375,7 +376,7 @@ def lut_from_model(model, params: dict, term: Term | None = None, *, radius: flo
     """
     term = term if term is not None else VLUT.make()
     if term.kind != "vlut":
-        raise ValueError(f"term: lut_from_model fills a vlut term, got a {term.kind!r} term.")
+        raise FieldError("term", f"lut_from_model fills a vlut term, got a {term.kind!r} term.")
     extra = model.passes - POINT_PASSES
     if extra or model.over_backdrop:
         raise ValueError(f"model {model.name}: lut_from_model evaluates a lighting function at single "

@@ -146,14 +146,10 @@ def heldout_images(model, fold_params, folds, sd) -> np.ndarray:
     """[lights, H, W, 3] the score view's images of ``sd``'s scored lights, each rendered with the
     parameters of the fold (``folds``' (train, held) pairs, ``fold_params`` in order) that held
     it out."""
-    from ..fit.fitting import render_named
+    from ..fit import fitting
 
-    imgs = np.zeros(sd.scorer.r1.shape, np.float32)
-    names = sd.scorer.lights
-    for (_, held), p in zip(folds, fold_params, strict=True):
-        for n, img in zip(held, render_named(model, p, sd.inputs, held), strict=True):
-            imgs[names.index(n)] = img
-    return imgs
+    return fitting.heldout_images(model, fold_params, folds, sd.inputs, sd.scorer.lights,
+                                  sd.scorer.r1.shape)
 
 
 def fit_case_model(model, fd, sd, cfg, desc: str):

@@ -55,6 +55,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import FieldError
+
 __all__ = ["CEILING_PASSES", "Features", "object_features", "fog_features", "scene_features",
            "RegressorConfig", "fit_regressor", "predict", "cross_validated_images", "Stacked",
            "with_bases", "TreesConfig", "trees_cross_validated_images"]
@@ -125,7 +127,7 @@ def object_features(inputs, prior) -> Features:
 
     missing = (CEILING_PASSES - {"view_thickness"}) - inputs.passes
     if missing:
-        raise ValueError(f"passes: the input ceiling needs {sorted(missing)}; build them with the "
+        raise FieldError("passes", f"the input ceiling needs {sorted(missing)}; build them with the "
                          "candidates' passes.")
     b = inputs.buffers
     s, uvm = b.screen, b.uv
@@ -310,7 +312,7 @@ def fit_regressor(feats: Features, targets: np.ndarray, weight: np.ndarray, ligh
     w = np.broadcast_to(np.asarray(weight, np.float32), x_all.shape[:3])
     sel = np.flatnonzero(w.reshape(-1) > 0)
     if sel.size == 0:
-        raise ValueError("weight: no training pixel to fit the input-ceiling regressor on.")
+        raise FieldError("weight", "no training pixel to fit the input-ceiling regressor on.")
     rng = np.random.default_rng(cfg.seed)
     if sel.size > cfg.pixels:
         sel = np.sort(rng.choice(sel, cfg.pixels, replace=False))

@@ -34,10 +34,7 @@ import time
 
 import numpy as np
 
-__all__ = ["claim", "score_row", "BASELINE_MODEL"]
-
-#: the look score's baseline for object scenes: 1 − E(trick) / E(best-fit Lambert) (its definition)
-BASELINE_MODEL = "lambert"
+__all__ = ["claim", "score_row"]
 
 
 def _iv(prefix: str, iv) -> dict:
@@ -131,10 +128,10 @@ def claim(p: dict) -> list[dict]:
     from .. import defaults
     from ..fit import FitConfig
     from ..fit.fitting import refine_references, rescore
-    from ..fit.report import backdrop_baseline
+    from ..fit.report import clear_baseline
     from ..fit.selection import build
     from ..passes import PassOptions
-    from ..render.registry import make_model
+    from ..render.registry import baseline_model, scene_kind
     from . import ceiling as C
     from .cases import case_data, case_scene, families, fit_case_model, oracle_fit
 
@@ -143,11 +140,12 @@ def claim(p: dict) -> list[dict]:
     fams = families(sc.kind, p.get("per_family"), p.get("families"))
     cands = [c for f in fams for c in f.candidates]
     family_of = {c.label: f.name for f in fams for c in f.candidates}
-    obj = sc.kind != "fog"
+    sk = scene_kind(sc.kind)
+    obj = sk.fitted  # the baseline is a fit (an object); a fog's is its clear backdrop
     models = {c.label: build(c, sc) for c in cands}
     passes = frozenset().union(*(m.passes for m in models.values()))
     if obj:
-        passes |= make_model(BASELINE_MODEL).passes
+        passes |= baseline_model(sk.name).passes
         if p.get("ceiling", True):
             passes |= C.CEILING_PASSES
     elif p.get("ceiling", True):
@@ -163,11 +161,11 @@ def claim(p: dict) -> list[dict]:
     # 1. the baseline and the candidates (folds), then the adaptive references, rescored
     t0 = time.perf_counter()
     if obj:
-        lam = fit_case_model(make_model(BASELINE_MODEL, sd.prior), fd, sd, cfg.baseline(), "lambert")
+        lam = fit_case_model(baseline_model(sk.name, sd.prior), fd, sd, cfg.baseline(), sk.label)
     else:
-        lam = backdrop_baseline(sd)
+        lam = clear_baseline(sd)
     fits, failed = {}, {}
-    is_base = {c.label for c in cands if obj and c.model == BASELINE_MODEL and not c.options}
+    is_base = {c.label for c in cands if obj and c.model == sk.baseline and not c.options}
     for c in cands:
         try:
             fits[c.label] = lam if c.label in is_base else fit_case_model(
@@ -195,7 +193,7 @@ def claim(p: dict) -> list[dict]:
     chosen = cands[sel.choice].label
     rows = []
     lam_row = score_row(scorer, lam.scores, lam.scores)
-    baseline_label = BASELINE_MODEL if obj else "no fog (backdrop)"
+    baseline_label = sk.label
     if not any(c.label == baseline_label for c in cands):
         rows.append({**base, "experiment": "claim", "model": baseline_label, "family": "baseline",
                      "model_name": lam.model.name, "role": "baseline", "n_params": lam.n_params,

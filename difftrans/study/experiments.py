@@ -34,6 +34,8 @@ import time
 
 import numpy as np
 
+from ..errors import FieldError
+
 __all__ = ["EXPERIMENTS", "run_experiment", "probe_candidates"]
 
 
@@ -60,33 +62,31 @@ def probe_candidates(scene_kind: str = "object", needs: str | None = None):
     """The first study candidate of the cheapest family after the baseline, or of the cheapest
     family whose model reads the pass ``needs`` (read from the registry)."""
     from ..fit.selection import build
+    from ..render.registry import scene_kind as kind_of
     from ..scene import load_scene
     from .cases import families
-    from .claim import BASELINE_MODEL
 
     sc = load_scene("skin_sphere")
     for fam in families(scene_kind, 1):
         c = fam.candidates[0]
-        if fam.name == BASELINE_MODEL:
+        if fam.name == kind_of(scene_kind).baseline:
             continue
         if needs is None or needs in build(c, sc).passes:
             return c
-    raise ValueError(f"needs: no registered family reads the pass {needs!r}.")
+    raise FieldError("needs", f"no registered family reads the pass {needs!r}.")
 
 
 def _fit_scored(sc, cands: dict, cfg, extra_passes=frozenset()):
     """(data, lambert fit, {label: fit}) of candidate models on the folds, fixed references."""
     from ..fit.fitting import fit_model, prepare_data
-    from ..render.registry import make_model
-    from .claim import BASELINE_MODEL
+    from ..fit.report import baseline_fit
+    from ..render.registry import baseline_model
 
-    lam_model = make_model(BASELINE_MODEL)
-    passes = frozenset(extra_passes) | lam_model.passes
+    passes = frozenset(extra_passes) | baseline_model(sc.kind).passes
     for m in cands.values():
         passes |= m.passes
     data = prepare_data(sc, passes, cfg)
-    lam = fit_model(make_model(BASELINE_MODEL, data.prior), data, cfg.baseline(), desc="lambert",
-                    final=False)
+    lam = baseline_fit(data, cfg)
     fits = {label: fit_model(m, data, cfg, desc=label, final=False) for label, m in cands.items()}
     return data, lam, fits
 
@@ -143,19 +143,19 @@ def sensitivity(p: dict) -> list[dict]:
     the same fixed references."""
     from dataclasses import replace
 
-    from ..fit.fitting import fit_model, prepare_data
+    from ..fit.fitting import prepare_data
+    from ..fit.report import baseline_fit
     from ..fit.selection import build
-    from ..render.registry import make_model
+    from ..render.registry import baseline_model
     from .cases import fit_case_model, scene_resolution
-    from .claim import BASELINE_MODEL
 
     sc = _scene(p)
     probes = [probe_candidates(), probe_candidates(needs="depth_map")]
     models = {c.label: build(c, sc) for c in probes}
-    passes = make_model(BASELINE_MODEL).passes.union(*(m.passes for m in models.values()))
+    passes = baseline_model(sc.kind).passes.union(*(m.passes for m in models.values()))
     cfg = _cfg(p)
     sd = prepare_data(sc, passes, replace(cfg, spp=max(p["spp_list"])))
-    lam = fit_model(make_model(BASELINE_MODEL, sd.prior), sd, cfg.baseline(), final=False)
+    lam = baseline_fit(sd, cfg)
     rows = []
     for fit_res in p["fit_res_list"]:
         small = sc.with_resolution(*scene_resolution(sc.resolution, fit_res))
@@ -395,7 +395,7 @@ EXPERIMENTS = {"claim": _claim, "cost": cost, "sensitivity": sensitivity, "rr_bi
 def run_experiment(kind: str, params: dict) -> list[dict]:
     """Run one experiment and stamp its rows with the wall time it took."""
     if kind not in EXPERIMENTS:
-        raise ValueError(f"experiment: unknown kind {kind!r}; known: {', '.join(EXPERIMENTS)}.")
+        raise FieldError("experiment", f"unknown kind {kind!r}; known: {', '.join(EXPERIMENTS)}.")
     t0 = time.perf_counter()
     rows = EXPERIMENTS[kind](dict(params))
     secs = time.perf_counter() - t0

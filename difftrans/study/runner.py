@@ -17,6 +17,8 @@ import json
 import os
 from dataclasses import dataclass, field
 
+from ..errors import FieldError
+
 __all__ = ["StudyConfig", "Task", "plan", "run_study", "run_task", "load_rows"]
 
 TASK_VERSION = 3
@@ -409,7 +411,7 @@ def _pool_rounds(payload: list, out: str, workers: int, progress, fn):
 
 def _whole(name: str, v, lo: int) -> None:
     if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise ValueError(f"{name}: must be a whole number >= {lo}, got {v!r}.")
+        raise FieldError(name, f"must be a whole number >= {lo}, got {v!r}.")
 
 
 def _check_config(cfg: StudyConfig, workers: int | None) -> None:
@@ -426,30 +428,30 @@ def _check_config(cfg: StudyConfig, workers: int | None) -> None:
         if mats is None:
             continue
         if isinstance(mats, str) or not all(isinstance(m, str) for m in mats) or not mats:
-            raise ValueError(f"{name}: expected a list of material names, got {mats!r}.")
+            raise FieldError(name, f"expected a list of material names, got {mats!r}.")
         bad = [m for m in mats if m not in known]
         if bad:
-            raise ValueError(f"{name}: unknown material(s) {', '.join(map(repr, bad))}; choose from "
+            raise FieldError(name, f"unknown material(s) {', '.join(map(repr, bad))}; choose from "
                              f"{', '.join(known)}.")
     scenes = list(cfg.scenes) + [s for s in (cfg.dielectric_scene, cfg.fog_scene) if s]
     bad = [s for s in scenes if s not in preset_scenes()]
     if bad:
-        raise ValueError(f"scenes: unknown preset(s) {', '.join(map(repr, bad))}; choose from "
+        raise FieldError("scenes", f"unknown preset(s) {', '.join(map(repr, bad))}; choose from "
                          f"{', '.join(preset_scenes())}.")
     if cfg.only_cases is not None:
         known_cases = {f"{s}/{m or 'fog'}" for s, m in replace(cfg, only_cases=None).cases()}
         bad = [c for c in cfg.only_cases if c not in known_cases]
         if bad or not cfg.only_cases:
-            raise ValueError(f"only_cases: unknown case(s) {bad!r}; the sweep's cases are "
+            raise FieldError("only_cases", f"unknown case(s) {bad!r}; the sweep's cases are "
                              f"{', '.join(sorted(known_cases))}.")
     if cfg.families is not None:
         from ..render.registry import MODELS
 
         bad = [f for f in cfg.families if f not in MODELS]
         if bad or not cfg.families:
-            raise ValueError(f"families: unknown model(s) {bad!r}; choose from {', '.join(MODELS)}.")
+            raise FieldError("families", f"unknown model(s) {bad!r}; choose from {', '.join(MODELS)}.")
     if len(cfg.res) != 2:
-        raise ValueError(f"res: expected (width, height), got {cfg.res!r}.")
+        raise FieldError("res", f"expected (width, height), got {cfg.res!r}.")
     for v in cfg.res:
         _whole("res", v, 8)
     for name, lo in (("fit_res", 8), ("spp", 1), ("score_spp", 2), ("min_score_spp", 2), ("steps", 1),
@@ -459,7 +461,7 @@ def _check_config(cfg: StudyConfig, workers: int | None) -> None:
     if cfg.per_family is not None:
         _whole("per_family", cfg.per_family, 1)
     if not (isinstance(cfg.target, int | float) and 0 < cfg.target < 1):
-        raise ValueError(f"target: the look interval's half-width must be in (0, 1), got {cfg.target!r}.")
+        raise FieldError("target", f"the look interval's half-width must be in (0, 1), got {cfg.target!r}.")
     if workers is not None:
         _whole("workers", workers, 0)
 
@@ -506,7 +508,7 @@ def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None =
     if only:
         unknown = set(only) - {t.kind for t in tasks}
         if unknown:
-            raise ValueError(f"only: unknown experiment(s) {sorted(unknown)}.")
+            raise FieldError("only", f"unknown experiment(s) {sorted(unknown)}.")
         tasks = [t for t in tasks if t.kind in only]
     os.makedirs(out, exist_ok=True)
     todo = [t for t in tasks if _done(out, t) is None]

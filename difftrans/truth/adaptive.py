@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import defaults
+from ..errors import FieldError
 from ..metrics import linear_srgb_to_lab, robust_exposure_from
 from .render import Halves, Truth, render_progressive
 
@@ -60,7 +61,7 @@ def render_adaptive(scene, lights=None, *, target: float = defaults.RENDER_NOISE
         ValueError: ``target`` not a finite number > 0 (or a render argument out of range).
     """
     if not (isinstance(target, int | float) and np.isfinite(target) and target > 0):
-        raise ValueError(f"target: the noise target is an RMS ΔE*ab > 0 (e.g. 1.0), got {target!r}.")
+        raise FieldError("target", f"the noise target is an RMS ΔE*ab > 0 (e.g. 1.0), got {target!r}.")
     if pass_spp is None:  # passes small enough that the first round and the cap are whole pass pairs
         from .settings import default_pass_spp
 

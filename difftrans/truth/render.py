@@ -46,6 +46,7 @@ import numpy as np
 
 from .._env import mitsuba
 from ..cache import ArrayCache, ImageCache, make_key
+from ..errors import FieldError
 from ..scene import Light, Scene
 from . import mitsuba_scene as ms
 from .settings import (
@@ -159,17 +160,17 @@ def pass_seed(seed: int, k: int, part: int = 0) -> int:
 
 def _check_spp(spp, name: str = "spp"):
     if isinstance(spp, bool) or not isinstance(spp, int | np.integer) or spp < 1:
-        raise ValueError(f"{name}: samples per pixel must be a whole number >= 1, got {spp!r}.")
+        raise FieldError(name, f"samples per pixel must be a whole number >= 1, got {spp!r}.")
 
 
 def _check_seed(seed):
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
-        raise ValueError(f"seed: must be a whole number, got {seed!r}.")
+        raise FieldError("seed", f"must be a whole number, got {seed!r}.")
 
 
 def _check_layer(layer):
     if layer not in ("full", "no_volume"):
-        raise ValueError(f"layer: use 'full' or 'no_volume', got {layer!r}.")
+        raise FieldError("layer", f"use 'full' or 'no_volume', got {layer!r}.")
 
 
 def _pass_size(scene: Scene, pass_spp) -> int:
@@ -648,9 +649,9 @@ def render_progressive(scene: Scene, lights=None, *, stop: StopRule, max_spp: in
     _check_seed(seed)
     _check_layer(layer)
     if not callable(stop):
-        raise ValueError(f"stop: must be a callable taking a Halves and returning bool(s), got {stop!r}.")
+        raise FieldError("stop", f"must be a callable taking a Halves and returning bool(s), got {stop!r}.")
     if not (isinstance(growth, int | float) and math.isfinite(growth) and growth > 1):
-        raise ValueError(f"growth: the factor between rounds must be a number > 1, got {growth!r}.")
+        raise FieldError("growth", f"the factor between rounds must be a number > 1, got {growth!r}.")
     lights = _resolve_lights(scene, lights)
     n_cap = _even_passes(max_spp, pass_spp)
     n = min(_even_passes(min_spp, pass_spp), n_cap)
@@ -684,7 +685,7 @@ def render_progressive(scene: Scene, lights=None, *, stop: StopRule, max_spp: in
             elif verdict.shape == (L,):
                 v = verdict
             else:
-                raise ValueError(f"stop: must return a bool or {L} bools (one per light), got "
+                raise FieldError("stop", f"must return a bool or {L} bools (one per light), got "
                                  f"shape {verdict.shape}.")
             newly = active & v
             stopped[newly] = "rule"
@@ -742,7 +743,7 @@ def _inside(out: str, filename: str) -> str:
     root = os.path.realpath(out)
     real = os.path.realpath(path)
     if os.path.commonpath([root, real]) != root or os.path.dirname(real) != root:
-        raise ValueError(f"out: {path!r} resolves outside the output folder {out!r} (a symbolic "
+        raise FieldError("out", f"{path!r} resolves outside the output folder {out!r} (a symbolic "
                          "link?); remove it or choose another output folder.")
     return path
 

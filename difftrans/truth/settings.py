@@ -26,6 +26,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..errors import FieldError
 from ..scene import Scene
 
 __all__ = ["INTEGRATOR_TYPE", "PASS_SPP", "PASS_SAMPLES", "PASS_SPP_MIN", "PASS_SPP_MAX",
@@ -316,7 +317,7 @@ def check_medium(scene: Scene, spp: int) -> list[str]:
         Warning messages (empty for the presets).
     """
     if isinstance(spp, bool) or not isinstance(spp, int | np.integer) or spp < 1:
-        raise ValueError(f"spp: samples per pixel must be a whole number >= 1, got {spp!r}.")
+        raise FieldError("spp", f"samples per pixel must be a whole number >= 1, got {spp!r}.")
     m = scene.material
     st = _path_stats(scene)
     out: list[str] = []

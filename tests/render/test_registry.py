@@ -120,3 +120,37 @@ def test_model_identity_is_its_structure():
     # a term rebuilt with changed options is another structure; rebuilt unchanged, the same
     t = a.terms[1]
     assert t.rebuild() == t and t.rebuild(bias=0.3) != t
+
+
+def test_every_scene_kind_names_a_baseline_of_its_own_kind():
+    """Each kind of scene the models are for has a baseline model of that kind; an unfitted
+    (clear) baseline renders the backdrop unchanged: a fog at zero density, whatever the form."""
+    import jax
+
+    from difftrans.render.registry import MODELS, SCENE_KINDS, baseline_model, scene_kind
+
+    assert {m.scene_kind for m in MODELS.values()} == set(SCENE_KINDS)
+    buf, li = F.random_case(61, h=10, w=10, kind="point")
+    for name, sk in SCENE_KINDS.items():
+        assert scene_kind(name) is sk
+        m = baseline_model(name, F.PRIOR)
+        assert MODELS[m.name].scene_kind == name
+        if sk.fitted:
+            continue
+        img = np.asarray(jax.jit(m.__call__)(sk.clear(m, F.PRIOR), buf, li))
+        np.testing.assert_allclose(img, np.asarray(li.backdrop), rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="kind: unknown scene kind 'lake'"):
+        scene_kind("lake")
+
+
+@pytest.mark.parametrize("label", [k for k, (m, _) in RENDER.items() if m == "fog"])
+def test_a_clear_fog_passes_the_backdrop_in_every_form(label):
+    import jax
+
+    from difftrans.render.fog import clear
+
+    model = F.make(label)
+    buf, li = F.random_case(62, h=10, w=10, kind="spot")
+    params = {t.name: clear(t, F.PRIOR) for t in model.terms}
+    img = np.asarray(jax.jit(model.__call__)(params, buf, li))
+    np.testing.assert_allclose(img, np.asarray(li.backdrop), rtol=1e-6, atol=1e-7)
