@@ -98,7 +98,7 @@ def _loss_data(model, params, inputs, loss: str):
     render, encoded as the fit encodes them (the cost of the loss does not depend on the target
     values)."""
     from ..fit.losses import encoded_targets, exposure_of
-    from ..fit.solve import objectives
+    from ..fit.solve import FitBatch, objectives
     from ..render.buffers import resolve
     from ..render.constraints import to_unconstrained
 
@@ -112,8 +112,8 @@ def _loss_data(model, params, inputs, loss: str):
     # per light for ``lab``, one scalar for the other losses (as the fitter's batch)
     exposure = jnp.full((n,), k, jnp.float32) if loss == "lab" else jnp.float32(k)
     encoded, offset = encoded_targets(targets, loss, exposure, None, weights)
-    data = (inputs.buffers, inputs.lights, encoded, weights, exposure, jnp.ones_like(weight),
-            jnp.asarray(offset, jnp.float32))
+    data = FitBatch(inputs.buffers, inputs.lights, encoded, weights, exposure, jnp.ones_like(weight),
+                    jnp.asarray(offset, jnp.float32))
     return objective, to_unconstrained(model.constraints, params), data
 
 
