@@ -120,14 +120,6 @@ RENDER = {k: (c.model, c.options) for k, c in CONFIGS.items() if c.render}
 EXPORT = {k: (c.model, c.options) for k, c in CONFIGS.items() if c.export}
 
 
-def configs_of(model: str, configs: dict | None = None) -> list[str]:
-    """The labels of ``model``'s configurations (of ``configs``, default every one)."""
-    return [k for k, (m, _) in (configs or {k: (c.model, c.options) for k, c in CONFIGS.items()}).items()
-            if m == model]
-
-
-#: one configuration per model for the checks that cost seconds per configuration (eager
-#: evaluation, the light loop): the model's default when the render tests run it, else its first
 def _per_model(configs: dict) -> dict[str, str]:
     out = {}
     for label, (model, _) in configs.items():
@@ -136,6 +128,8 @@ def _per_model(configs: dict) -> dict[str, str]:
     return out
 
 
+#: one configuration per model for the checks that cost seconds per configuration (eager
+#: evaluation, the light loop): the model's default when the render tests run it, else its first
 PER_MODEL = _per_model(RENDER)
 #: the same over the export configurations (the checks under other light kinds)
 EXPORT_PER_MODEL = _per_model(EXPORT)

@@ -52,7 +52,7 @@ from .term import Axis, GLNeeds, Option, Param, Term, TermKind
 
 __all__ = ["RampTransmission", "ExpTransmission", "BurleyTransmission", "transmission_term",
            "transmission_profile", "TRANSMISSION_PROFILES", "THICKNESS_SOURCES", "TRANSMISSION",
-           "T_MAX_DEFAULT", "profile_params"]
+           "T_MAX_DEFAULT", "profile_params", "fresnel_shader_lines"]
 
 TRANSMISSION_PROFILES = ("ramp", "exp", "burley")
 THICKNESS_SOURCES = ("map", "exact", "inside")
@@ -184,6 +184,17 @@ def transmission_term(profile: str = "ramp", ramp_size: int = 8, t_max: float | 
 # ---------------------------------------------------------------------------------------------
 
 
+def fresnel_shader_lines(b, fresnel: bool) -> str:
+    """The shader lines that weight ``trans`` by the two interface transmittances (entry at the
+    depth map's entry normal, exit towards the viewer), requesting their helpers; "" when off."""
+    if not fresnel:
+        return ""
+    b.need("fresnel", "depth_normal")
+    return ("    $f3 n_in = dt_depth_entry_normal(s.position);\n"
+            "    trans = trans * ((1.0 - dt_fresnel(abs(dot(n_in, inc.wi)), DT_ETA))\n"
+            "                   * (1.0 - dt_fresnel(abs(dot(s.normal, s.view)), DT_ETA)));\n")
+
+
 def _shader(b, t, p):
     o = t.options
     T = t.name
@@ -210,12 +221,7 @@ def _shader(b, t, p):
         profile = (f"0.25 * {b.upper(T, 'amplitude')} * (exp(-$v3(t) / {D}) + 3.0 * "
                    f"exp(-$v3(t) / (3.0 * {D})))")
         what = "T(t) = (A/4)(exp(-t/d) + 3 exp(-t/3d))"
-    fresnel = ""
-    if o["fresnel"]:
-        b.need("fresnel", "depth_normal")
-        fresnel = ("    $f3 n_in = dt_depth_entry_normal(s.position);\n"
-                   "    trans = trans * ((1.0 - dt_fresnel(abs(dot(n_in, inc.wi)), DT_ETA))\n"
-                   "                   * (1.0 - dt_fresnel(abs(dot(s.normal, s.view)), DT_ETA)));\n")
+    fresnel = fresnel_shader_lines(b, o["fresnel"])
     b.code.append(b.r("""\
 $f3 dt_term_${T}(DtSurface s, DtLight L, DtIncident inc) {
     // depth-map translucency: ${what}; L = T(t) E / pi [x entry and exit Fresnel transmittance]

@@ -65,6 +65,7 @@ from .depthmap import (
     BurleyTransmission,
     ExpTransmission,
     RampTransmission,
+    fresnel_shader_lines,
     profile_params,
     transmission_profile,
     transmission_term,
@@ -418,12 +419,7 @@ $f3 ${fn}(float t) {
 """, fn=fn, what="interior" if pre else "surface", expr=_profile_expr(b, T, pre, o["profile"])))
         tint = _map_sampler(b, f"{T}.{pre}tint")
         lines.append(f"    trans += {tint}(s.uv) * {fn}(m.{'xy'[i]} * t);\n")
-    fresnel = ""
-    if o["fresnel"]:
-        b.need("fresnel", "depth_normal")
-        fresnel = ("    $f3 n_in = dt_depth_entry_normal(s.position);\n"
-                   "    trans = trans * ((1.0 - dt_fresnel(abs(dot(n_in, inc.wi)), DT_ETA))\n"
-                   "                   * (1.0 - dt_fresnel(abs(dot(s.normal, s.view)), DT_ETA)));\n")
+    fresnel = fresnel_shader_lines(b, o["fresnel"])
     b.notes.append(f"{T}: bind the painted maps {T}_density (r: surface density, g: interior) and "
                    f"{T}_tint{' / ' + T + '_interior_tint' if o['layers'] == 2 else ''} "
                    "(textures.json) and fill DtSurface.uv with the atlas uv.")
