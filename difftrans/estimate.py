@@ -60,6 +60,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -67,6 +68,7 @@ from . import metrics as M
 from .errors import FieldError
 
 __all__ = ["combined_exposure", "debiased_map", "debiased_error", "null_map", "score_maps",
+           "reference_colours", "ReferenceColours",
            "reference_maps", "tile_sums", "draw_resamples", "error_intervals", "look_intervals",
            "select_paired", "plain_ceiling", "debiased_ceiling", "spp_for_half_width",
            "Debiased", "TileSums", "Resamples", "Interval", "Intervals", "Selection", "Ceiling",
@@ -359,13 +361,40 @@ def null_map(ref1: np.ndarray, ref2: np.ndarray, mask: np.ndarray | None = None,
     return np.where(valid, np.where(have, p, 0.0), np.nan)
 
 
+class ReferenceColours(NamedTuple):
+    """The model-independent half of :func:`score_maps` for one light: CIELAB and S-CIELAB of
+    the two renders and of their mean (keys ``"r1"``, ``"r2"``, ``"rc"``; ``[H, W, 3]``), at the
+    display ``exposure`` and ``ppd`` (pixels per degree) they were computed with."""
+
+    lab: dict
+    scielab: dict
+    exposure: float
+    ppd: float
+
+
+def reference_colours(ref1: np.ndarray, ref2: np.ndarray, mask: np.ndarray | None = None,
+                      exposure: float | None = None, ppd: float = M.SCIELAB_PPD) -> ReferenceColours:
+    """The references' colours that :func:`score_maps` needs, computed once for many models
+    (arguments as :func:`debiased_map`)."""
+    r1, r2 = _refs(ref1, ref2)
+    w = M._weights(mask, r1.shape[:2])
+    p = M._ppd(ppd)
+    e = _exposure(exposure, r1, r2, w)
+    imgs = {"r1": r1, "r2": r2, "rc": (r1 + r2) / 2.0}
+    return ReferenceColours({k: M.linear_srgb_to_lab(M._linear_display(x, e)) for k, x in imgs.items()},
+                            {k: M.scielab_lab(M._linear_display(x, e), p) for k, x in imgs.items()},
+                            e, p)
+
+
 def score_maps(model: np.ndarray, ref1: np.ndarray, ref2: np.ndarray,
                mask: np.ndarray | None = None, exposure: float | None = None,
-               ppd: float = M.SCIELAB_PPD) -> dict[str, np.ndarray]:
+               ppd: float = M.SCIELAB_PPD, refs: ReferenceColours | None = None) -> dict[str, np.ndarray]:
     """Every per-pixel map of one model under one light, with one shared exposure.
 
     Args:
         model, ref1, ref2, mask, exposure, ppd: as :func:`debiased_map`.
+        refs: :func:`reference_colours` of the same arguments, to score many models against one
+            light without converting the references again (None: computed here).
 
     Returns:
         ``[H, W]`` maps, NaN outside the mask: ``"d_lab"``, ``"d_rgb"``, ``"d_scielab"`` (debiased
@@ -374,11 +403,14 @@ def score_maps(model: np.ndarray, ref1: np.ndarray, ref2: np.ndarray,
         combined reference). Feed each to :func:`tile_sums`.
     """
     m, r1, r2, w, e, _, p = _prepare(model, ref1, ref2, mask, exposure, "lab", ppd)
-    rc = (r1 + r2) / 2.0
-    lab = {k: M.linear_srgb_to_lab(M._linear_display(x, e)) for k, x in
-           (("m", m), ("r1", r1), ("r2", r2), ("rc", rc))}
-    s = {k: M.scielab_lab(M._linear_display(x, e), p) for k, x in (("m", m), ("r1", r1), ("r2", r2),
-                                                                   ("rc", rc))}
+    if refs is None:
+        refs = reference_colours(r1, r2, mask, e, p)
+    elif refs.exposure != e or refs.ppd != p or refs.lab["r1"].shape != m.shape:
+        raise FieldError("refs", "the reference colours were computed for another exposure, "
+                         "viewing distance or size; compute them with the same arguments.")
+    disp = M._linear_display(m, e)
+    lab = refs.lab | {"m": M.linear_srgb_to_lab(disp)}
+    s = refs.scielab | {"m": M.scielab_lab(disp, p)}
     de = M.delta_e2000(lab["m"], lab["rc"])
     out = {
         "d_lab": _dot(lab["m"] - lab["r1"], lab["m"] - lab["r2"], "lab"),

@@ -152,6 +152,11 @@ def test_score_maps_match_the_functions():
     assert all(np.isnan(v[mask == 0]).all() for v in mp.values())
     d = E.debiased_error(m, r1, r2, mask)
     assert d.d == pytest.approx(np.nansum(mp["d_lab"] * mask) / mask.sum(), rel=1e-12)
+    colours = E.reference_colours(r1, r2, mask, e)
+    for k, v in E.score_maps(m, r1, r2, mask, e, refs=colours).items():  # the cached half: same maps
+        np.testing.assert_array_equal(v, E.score_maps(m, r1, r2, mask, e)[k])
+    with pytest.raises(ValueError, match="^refs: "):
+        E.score_maps(m, r1, r2, mask, 2 * e, refs=colours)
     rm = E.reference_maps(r1, r2, mask)
     np.testing.assert_allclose(rm["floor_de00"], M.delta_e2000_map(r1, r2, mask, e), atol=1e-12)
     np.testing.assert_array_equal(rm["null_lab"], E.null_map(r1, r2, mask))

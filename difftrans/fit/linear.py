@@ -26,7 +26,7 @@ that compare neighbouring pixels (``flip``) are not per pixel and are not fitted
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import jax
 import jax.flatten_util
@@ -47,6 +47,8 @@ PER_PIXEL_LOSSES = ("lab", "log", "srgb", "l2")
 ELEMENTWISE_LOSSES = ("log", "srgb", "l2")
 #: the dense Jacobian block computed at once has at most this many entries (128 MiB of float32)
 CHUNK_ENTRIES = 32 * 2**20
+#: the listed pairs of :func:`_weighted_gram` at most (≈ 80 MiB); above, the sparse product
+GRAM_PAIRS = 4 * 2**20
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,11 @@ class LinearImage:
 
     def image(self, z: np.ndarray) -> np.ndarray:
         return self.A @ z + self.b
+
+    @cached_property
+    def gram(self):
+        """w [M] -> Aᵀ diag(w) A [n, n] (:func:`_weighted_gram`; built once, shared by folds)."""
+        return _weighted_gram(self.A)
 
 
 @lru_cache(maxsize=32)
@@ -112,7 +119,9 @@ def image_jacobian(model: Model, data) -> LinearImage:
         k = min(c, n - start)
         basis[:k] = eye[start:start + k]
         y, block = fn(flat, jnp.asarray(basis), data.inputs.buffers, lights, film)
-        cols.append(sp.csr_matrix(np.asarray(block[:k], np.float64).T))
+        blk = np.asarray(block[:k])
+        col, row = np.nonzero(blk)  # the sparse entries first: converting the dense block costs more
+        cols.append(sp.csr_matrix((blk[col, row].astype(np.float64), (row, col)), shape=(blk.shape[1], k)))
     a = sp.hstack(cols, format="csr")
     a.eliminate_zeros()
     b = np.asarray(y, np.float64) - a @ np.asarray(flat, np.float64)
@@ -146,6 +155,41 @@ def _penalty_kernels(model: Model, smoothness: float, unravel):
         return jnp.concatenate(parts)
 
     return jax.jit(lambda z: (pen(z), jax.jacfwd(pen)(z))), jax.jit(pen)
+
+
+def _weighted_gram(a: sp.csr_matrix):
+    """w -> Aᵀ diag(w) A as a dense [n, n] array, for a sparse A of few entries per row.
+
+    Each row r adds w_r·a_r a_rᵀ, whose entries are the products of the row's own entries, so the
+    pairs (i, j, a_ri·a_rj) are listed once and every call is one sparse matrix–vector product
+    P w over them (a table texel's row has at most a few entries: P has Σ_r nnz_r² of them, one
+    row per distinct (i, j)). The product ``(A.T @ diag(w) @ A).toarray()`` rebuilds the product's
+    sparsity on every call: 10× slower for the default table (384 coordinates, 27 648 rows).
+    Rows with many entries would make P large: above :data:`GRAM_PAIRS` pairs, the product."""
+    n = a.shape[1]
+    counts = np.diff(a.indptr)
+    if int(np.sum(counts.astype(np.int64) ** 2)) > GRAM_PAIRS:  # dense rows: the plain product
+        return lambda w: (a.T @ sp.diags(w) @ a).toarray()
+    keys, rows, vals = [], [], []
+    for k in range(int(counts.max(initial=0))):
+        for m in range(int(counts.max(initial=0))):
+            r = np.flatnonzero((counts > k) & (counts > m))
+            ik, im = a.indptr[r] + k, a.indptr[r] + m
+            keys.append(a.indices[ik].astype(np.int64) * n + a.indices[im])
+            rows.append(r)
+            vals.append(a.data[ik] * a.data[im])
+    if not keys:
+        return lambda w: np.zeros((n, n))
+    uniq, inv = np.unique(np.concatenate(keys), return_inverse=True)
+    pairs = sp.csr_matrix((np.concatenate(vals), (inv, np.concatenate(rows))),
+                          shape=(uniq.size, a.shape[0]))
+
+    def gram(w):
+        h = np.zeros(n * n)
+        h[uniq] = pairs @ w
+        return h.reshape(n, n)
+
+    return gram
 
 
 def linear_problem(model: Model, image: LinearImage, batch: tuple, loss: str, smoothness: float = 0.0):
@@ -185,21 +229,28 @@ def linear_problem(model: Model, image: LinearImage, batch: tuple, loss: str, sm
         return jnp.asarray(m.reshape(-1, 3))
 
     elementwise = loss in ELEMENTWISE_LOSSES
+    a_live_t = a_live.T.tocsr()
 
     def linearise(z):
         r, f = both(pixels(z), k, t, jsw)
         r = np.asarray(r, np.float64).reshape(-1)[rows]
         f = np.asarray(f, np.float64)[live]
-        if elementwise:  # F is diagonal: scale A's rows (3× cheaper than 3 × 3 blocks)
-            jac = sp.diags(np.diagonal(f, axis1=1, axis2=2).reshape(-1)) @ a_live
+        rp, jp = (np.asarray(x, np.float64) for x in pen(jnp.asarray(z, jnp.float32)))
+        if elementwise:  # F is diagonal: J = diag(F) A, JᵀJ = Aᵀ diag(F²) A
+            fd = np.diagonal(f, axis1=1, axis2=2).reshape(-1)
+            w_all = np.zeros(image.A.shape[0])
+            w_all[rows] = fd * fd
+            h = image.gram(w_all)
+            g = a_live_t @ (fd * r)
         else:
             fb = sp.bsr_matrix((f, np.arange(live.size), np.arange(live.size + 1)),
                                shape=(3 * live.size, 3 * live.size))
             jac = (fb @ a_live).tocsr()
-        rp, jp = (np.asarray(x, np.float64) for x in pen(jnp.asarray(z, jnp.float32)))
-        h = (jac.T @ jac).toarray() + jp.T @ jp
-        g = jac.T @ r + jp.T @ rp
-        return h, np.asarray(g).reshape(-1), float(r @ r + rp @ rp)
+            h = (jac.T @ jac).toarray()
+            g = jac.T @ r
+        h = h + jp.T @ jp
+        g = np.asarray(g).reshape(-1) + jp.T @ rp
+        return h, g, float(r @ r + rp @ rp)
 
     def value(z):
         r = np.asarray(value_only(pixels(z), k, t, jsw), np.float64).reshape(-1)[rows]

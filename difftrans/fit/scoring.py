@@ -172,6 +172,13 @@ class Scorer:
             self._ref["res"] = E.draw_resamples(len(self.lights), t, self.b, self.seed)
         return self._ref["res"]
 
+    def colours(self, i: int) -> E.ReferenceColours:
+        """The references' colours under light ``i`` (converted once, shared by every model)."""
+        if ("colours", i) not in self._ref:
+            self._ref[("colours", i)] = E.reference_colours(self.r1[i], self.r2[i], self.weight,
+                                                            self.exposure(i), self.ppd)
+        return self._ref[("colours", i)]
+
     # ---- one model -----------------------------------------------------------------------
     def align(self, images: np.ndarray) -> np.ndarray:
         """Model images [L, H, W, 3] at pixel centres → the film's box filter (see the module)."""
@@ -182,7 +189,7 @@ class Scorer:
         imgs = self.align(images)
         if imgs.shape != self.r1.shape:
             raise FieldError("images", f"expected {self.r1.shape} (one per scored light), got {imgs.shape}.")
-        maps = [E.score_maps(m, a, b, self.weight, self.exposure(i), self.ppd)
+        maps = [E.score_maps(m, a, b, self.weight, self.exposure(i), self.ppd, self.colours(i))
                 for i, (m, a, b) in enumerate(zip(imgs, self.r1, self.r2, strict=True))]
         sums = {k: E.tile_sums(np.stack([m[k] for m in maps]), self.weight, self.tile) for k in _MAPS}
         plain = [metrics.score(m, 0.5 * (a + b), self.weight, self.exposure(i))

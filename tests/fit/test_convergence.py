@@ -229,13 +229,38 @@ def test_the_linear_fit_sees_the_same_loss_and_gradient_as_the_objective(tiny_sc
     lights = data.fit_lights[:2]
     jd = batch(data, loss, lights)
     linearise, _ = LIN.linear_problem(model, LIN.image_jacobian(model, data), jd, loss)
-    objective, _ = objectives(model, loss, 0.0, "box")
+    objective, residual_fn = objectives(model, loss, 0.0, "box")
     z0 = to_box(model.constraints, model.init(prior))
     flat, unravel = jax.flatten_util.ravel_pytree(z0)
     z = np.asarray(flat) * np.random.default_rng(7).uniform(0.7, 1.3, flat.shape)
-    _, g, s = linearise(z)
+    h, g, s = linearise(z)
+    jac = np.asarray(jax.jacfwd(lambda x: residual_fn(unravel(x), jd))(jnp.asarray(z, jnp.float32)),
+                     np.float64)
+    np.testing.assert_allclose(h, jac.T @ jac, rtol=2e-3, atol=2e-4 * np.abs(jac.T @ jac).max())
     want_s = float(objective(unravel(jnp.asarray(z, jnp.float32)), jd)) + float(jd.offset)
     want_g = 0.5 * np.asarray(jax.flatten_util.ravel_pytree(
         jax.grad(objective)(unravel(jnp.asarray(z, jnp.float32)), jd))[0])
     assert s == pytest.approx(want_s, rel=1e-4)
     np.testing.assert_allclose(g, want_g, rtol=2e-3, atol=2e-4 * np.abs(want_g).max())
+
+
+@pytest.mark.parametrize("pairs", [None, 0])
+def test_the_weighted_gram_matrix_of_a_sparse_jacobian(monkeypatch, pairs):
+    """``_weighted_gram(A)(w)`` = Aᵀ diag(w) A computed densely by NumPy, with the pair list and
+    through its fallback (``GRAM_PAIRS`` = 0), on rows of 0 to 5 entries and repeated columns."""
+    import scipy.sparse as sp
+
+    from difftrans.fit import linear as LIN
+
+    if pairs is not None:
+        monkeypatch.setattr(LIN, "GRAM_PAIRS", pairs)
+    rng = np.random.default_rng(3)
+    dense = np.zeros((200, 17))
+    for r in range(200):
+        cols = rng.choice(17, size=rng.integers(0, 6), replace=False)
+        dense[r, cols] = rng.normal(size=cols.size)
+    w = rng.uniform(0.0, 2.0, 200)
+    got = LIN._weighted_gram(sp.csr_matrix(dense))(w)
+    np.testing.assert_allclose(got, dense.T @ (w[:, None] * dense), rtol=1e-12, atol=1e-12)
+    assert not LIN._weighted_gram(sp.csr_matrix((5, 4)))(np.ones(5)).any()
+
