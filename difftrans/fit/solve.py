@@ -139,7 +139,7 @@ def cached_batch(model: Model, data, loss: str, lights) -> FitBatch:
     if not model.light_cached:
         return out
     memo = getattr(data, "memo", None)
-    key = ("light cache", tuple(sorted(t.cache_key for t in model.terms if t.light_cache is not None)))
+    key = ("light cache", model.light_cache_key)
     stacked = memo.get(key) if memo is not None else None
     if stacked is None:
         stacked = model.with_light_cache(out.buffers, out.lights)

@@ -181,7 +181,9 @@ class LightInput:
         exact: ray-cast references (None unless asked for).
         backdrop: [Hk, Wk, 3] radiance behind the volume with this light, W·mm⁻²·sr⁻¹ (fog scenes).
         cached: {term cache key: pytree} per-light results of terms that do not depend on their
-            parameters (:attr:`~difftrans.render.term.Term.light_cache`), filled by
+            parameters (:attr:`~difftrans.render.term.Term.light_cache`), and {visibility key:
+            [Hk, Wk, 1]} the screen shadow-map visibility at each declared bias
+            (:func:`~difftrans.render.model.visibility_key`), filled by
             :meth:`~difftrans.render.model.Model.with_light_cache` for a fit's lights (None: each
             term computes them itself); never built by the pass builder.
     """

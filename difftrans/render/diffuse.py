@@ -80,7 +80,8 @@ def lambert_term(shadows: bool = True, bias: float = SHADOW_BIAS, name: str = "l
     return Term(spec=LAMBERT, name=name, params=AlbedoParams(ALBEDO),
                 init=lambda prior: AlbedoParams(albedo_guess(prior)), render=render,
                 passes=frozenset({"shadow_map"} if shadows else set()),
-                options={"shadows": shadows, "bias": bias}, linear=True)
+                options={"shadows": shadows, "bias": bias}, linear=True,
+                shadow_bias=bias if shadows else None)
 
 
 def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
@@ -108,7 +109,8 @@ def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
                      axes=(Axis("n_dot_l", "cosine", -1.0, 1.0),))
         return Term(spec=WRAP, name=name, params=RampParams(ramp), init=init, render=render,
                     passes=passes, options={"variant": variant, "ramp_size": ramp_size,
-                                            "shadows": shadows, "bias": bias}, linear=True)
+                                            "shadows": shadows, "bias": bias}, linear=True,
+                    shadow_bias=bias if shadows else None)
 
     def render(p: WrapParams, buffers, light, sh, aux=None):
         vis = front_visibility(buffers, light, bias, sh.n_dot_l) if shadows else 1.0
@@ -120,7 +122,8 @@ def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
     return Term(spec=WRAP, name=name, params=WrapParams(ALBEDO, wrap),
                 init=lambda prior: WrapParams(albedo_guess(prior), _wrap_guess(prior)),
                 render=render, passes=passes,
-                options={"variant": variant, "shadows": shadows, "bias": bias})
+                options={"variant": variant, "shadows": shadows, "bias": bias},
+                shadow_bias=bias if shadows else None)
 
 
 # ---------------------------------------------------------------------------------------------

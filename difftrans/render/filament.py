@@ -128,7 +128,8 @@ def filament_term(thickness: str = "constant", shadows: bool = True, bias: float
     passes = ({"shadow_map"} if shadows else set()) | ({"depth_map"} if thickness == "map" else set())
     return Term(spec=FILAMENT, name=name, params=cons, init=lambda prior: _guess(prior, thickness),
                 render=render, passes=frozenset(passes),
-                options={"thickness": thickness, "shadows": shadows, "bias": bias})
+                options={"thickness": thickness, "shadows": shadows, "bias": bias},
+                shadow_bias=bias if shadows else None)
 
 
 # ---------------------------------------------------------------------------------------------

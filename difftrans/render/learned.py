@@ -255,7 +255,8 @@ def learned_term(width: int = 32, depth: int = 2, n_blur: int = 4, blur_mm: floa
                "kernel": "ladder"}
     passes = {"uv", "depth_map", "curvature"} | ({"shadow_map"} if shadows else set())
     term = Term(spec=LEARNED, name=name, params=params, init=init, render=render,
-                penalty=penalty, passes=frozenset(passes), options=options, light_cache=light_maps)
+                penalty=penalty, passes=frozenset(passes), options=options, light_cache=light_maps,
+                shadow_bias=bias if shadows else None)
     return term
 
 

@@ -36,7 +36,7 @@ from .term import Term
 SHADOW_BIAS = 0.1
 
 __all__ = ["SHADOW_BIAS", "LIGHT_BATCH", "Prior", "Shading", "Term", "Model", "shade_inputs",
-           "prior_from_scene", "front_visibility", "screen_visibility"]
+           "prior_from_scene", "front_visibility", "screen_visibility", "visibility_key"]
 
 
 @dataclass(frozen=True)
@@ -104,8 +104,21 @@ def front_visibility(buffers: Buffers, light: LightInput, bias: float, n_dot_l):
     return jnp.where(n_dot_l > 0, screen_visibility(buffers, light, bias), 1.0)
 
 
+def visibility_key(bias: float) -> str:
+    """The key of the screen visibility at ``bias`` in :attr:`~.buffers.LightInput.cached`."""
+    return f"screen visibility:{float(bias)!r}"
+
+
 def screen_visibility(buffers: Buffers, light: LightInput, bias: float):
-    """[Hk, Wk, 1] shadow-map visibility of the screen samples (2×2 PCF)."""
+    """[Hk, Wk, 1] shadow-map visibility of the screen samples (2×2 PCF): the light's cached
+    one when :meth:`Model.with_light_cache` stored it (a term declares its bias as
+    :attr:`~.term.Term.shadow_bias`), else computed now."""
+    if light.cached is not None and visibility_key(bias) in light.cached:
+        return light.cached[visibility_key(bias)]
+    return _screen_visibility(buffers, light, bias)
+
+
+def _screen_visibility(buffers: Buffers, light: LightInput, bias: float):
     s = buffers.screen
     v = shadowmap.shadow_visibility(light.shadow_map, s.position, bias, normal=s.normal)
     return v[..., None]
@@ -191,19 +204,31 @@ class Model:
         return jnp.sum(r * r)
 
     @property
+    def shadow_biases(self) -> tuple:
+        """The distinct depth biases of the screen visibilities the terms read, sorted."""
+        return tuple(sorted({float(t.shadow_bias) for t in self.terms if t.shadow_bias is not None}))
+
+    @property
     def light_cached(self) -> bool:
         """Some term has per-light work that does not depend on its parameters
-        (:attr:`~.term.Term.light_cache`)."""
-        return any(t.light_cache is not None for t in self.terms)
+        (:attr:`~.term.Term.light_cache`, or a screen visibility: :attr:`~.term.Term.shadow_bias`)."""
+        return any(t.light_cache is not None for t in self.terms) or bool(self.shadow_biases)
+
+    @property
+    def light_cache_key(self) -> tuple:
+        """What :meth:`with_light_cache` stores (the caching terms' keys and the biases)."""
+        return (tuple(sorted(t.cache_key for t in self.terms if t.light_cache is not None)),
+                self.shadow_biases)
 
     def with_light_cache(self, buffers: Buffers, lights: LightInput) -> LightInput:
-        """The stacked ``lights`` with every caching term's per-light results stored in
-        ``lights.cached`` (computed once here, read by every later evaluation: a fit's steps
-        render the same lights hundreds of times). Unchanged when no term caches."""
-        terms = [t for t in self.terms if t.light_cache is not None]
-        if not terms:
+        """The stacked ``lights`` with every caching term's per-light results and the screen
+        visibility at every declared bias stored in ``lights.cached`` (computed once here, read
+        by every later evaluation: a fit's steps render the same lights hundreds of times).
+        Unchanged when nothing caches."""
+        if not self.light_cached:
             return lights
-        fresh = _light_cache_fn(tuple(terms))(buffers, lights)
+        terms = tuple(t for t in self.terms if t.light_cache is not None)
+        fresh = _light_cache_fn(terms, self.shadow_biases)(buffers, lights)
         return dataclasses.replace(lights, cached={**(lights.cached or {}), **fresh})
 
     # ---- evaluation ------------------------------------------------------------------------
@@ -262,9 +287,14 @@ class Model:
 
 
 @functools.lru_cache(maxsize=64)
-def _light_cache_fn(terms: tuple):
-    """The jitted per-light cache of ``terms`` over a stack of lights (one compile per term set)."""
+def _light_cache_fn(terms: tuple, biases: tuple = ()):
+    """The jitted per-light cache of ``terms`` and the screen visibilities at ``biases`` over a
+    stack of lights (one compile per term set)."""
     def run(buffers, lights):
-        return {t.cache_key: jax.lax.map(lambda lt, t=t: t.light_cache(buffers, lt), lights,
-                                         batch_size=LIGHT_BATCH) for t in terms}
+        out = {t.cache_key: jax.lax.map(lambda lt, t=t: t.light_cache(buffers, lt), lights,
+                                        batch_size=LIGHT_BATCH) for t in terms}
+        for b in biases:
+            out[visibility_key(b)] = jax.lax.map(lambda lt, b=b: _screen_visibility(buffers, lt, b),
+                                                 lights, batch_size=LIGHT_BATCH)
+        return out
     return jax.jit(run)

@@ -148,7 +148,8 @@ def preintegrated_term(lut: str = "profile", kernel: str = "burley", n_gauss: in
                 options={"lut": lut, "kernel": kernel if lut == "profile" else "",
                          "n_gauss": n_gauss if (lut == "profile" and kernel == "gaussians") else 0,
                          "grid": list(grid) if lut == "grid" else [], "table_size": list(table_size),
-                         "kappa_max": kappa_max, "shadows": shadows, "bias": bias})
+                         "kappa_max": kappa_max, "shadows": shadows, "bias": bias},
+                shadow_bias=bias if shadows else None)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -304,7 +304,8 @@ def ssss_term(profile: str = "gaussians", taps: int = 17, correction: float = 1.
                 render=render, prepare=prepare, post=post,
                 passes=frozenset({"shadow_map"} if shadows else set()),
                 options={"profile": profile, "taps": taps, "correction": correction,
-                         "shadows": shadows, "bias": bias})
+                         "shadows": shadows, "bias": bias},
+                shadow_bias=bias if shadows else None)
 
 
 # ---------------------------------------------------------------------------------------------

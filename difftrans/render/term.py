@@ -276,6 +276,11 @@ class Term:
     #: :meth:`~difftrans.render.model.Model.with_light_cache` and read back from
     #: ``light.cached[term.cache_key]`` by the term's ``render`` (which computes it itself when absent)
     light_cache: Callable | None = None
+    #: the depth bias (mm) of the shadow-map visibility the term reads at the screen samples
+    #: (:func:`~difftrans.render.model.screen_visibility`), None when it reads none: declared so
+    #: that a fit computes each light's visibility once (:meth:`~difftrans.render.model.Model.
+    #: with_light_cache`), not at every evaluation (90 % of wrap's render at a 32² fit view)
+    shadow_bias: float | None = None
 
     @property
     def cache_key(self) -> str:

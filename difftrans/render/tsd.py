@@ -244,7 +244,7 @@ def tsd_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stretch:
                 passes=frozenset(passes),
                 options={"kernel": kernel, "n_gauss": n_gauss if kernel == "gaussians" else 0,
                          "mix": mix, "stretch": stretch, "edge": edge, "shadows": shadows,
-                         "bias": bias, "levels": levels})
+                         "bias": bias, "levels": levels}, shadow_bias=bias if shadows else None)
 
 
 # ---------------------------------------------------------------------------------------------

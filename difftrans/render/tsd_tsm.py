@@ -213,7 +213,8 @@ def tsd_tsm_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stre
 
     options = dict(inner.options) | {"trans_bias": trans_bias}
     return Term(spec=TSD_TSM, name=name, params=cons, init=lambda prior: _guess(prior, inner, kernel),
-                render=render, prepare=prepare, passes=inner.passes | {"depth_map"}, options=options)
+                render=render, prepare=prepare, passes=inner.passes | {"depth_map"}, options=options,
+                shadow_bias=inner.shadow_bias)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -113,7 +113,8 @@ def twosided_term(lobe: str = "ggx", lobe_alpha: float = UNREAL_LOBE_ALPHA, shad
     return Term(spec=TWOSIDED, name=name, params=cons, init=_guess, render=render,
                 passes=frozenset({"shadow_map"} if shadows else set()),
                 options={"lobe": lobe, "lobe_alpha": lobe_alpha if lobe == "ggx" else 0.0,
-                         "shadows": shadows, "bias": bias})
+                         "shadows": shadows, "bias": bias},
+                shadow_bias=bias if shadows else None)
 
 
 # ---------------------------------------------------------------------------------------------

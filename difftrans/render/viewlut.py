@@ -297,7 +297,8 @@ def vlut_term(table_size: tuple[int, int] = (16, 8), slices: int = 0,
     passes = ({"shadow_map"} if shadows else set()) | ({"depth_map"} if slices else set())
     return Term(spec=VLUT, name=name, params=params, init=init, render=render,
                 prepare=lambda p, buffers: table_of_params(p), penalty=penalty,
-                passes=frozenset(passes), options=options, linear=True)
+                passes=frozenset(passes), options=options, linear=True,
+                shadow_bias=bias if shadows else None)
 
 
 def _expand(coef, basis):

@@ -168,25 +168,27 @@ def test_bad_options_are_refused_naming_the_field():
 
 
 def test_the_per_light_cache_renders_what_the_term_computes_itself_and_compiles_once():
-    from difftrans.render.model import _light_cache_fn
+    from difftrans.render.model import _light_cache_fn, visibility_key
 
     prior, model, inputs = _case()
     p = model.init(prior)
     p = {n: v._replace(w_out=v.w_out * 20.0) for n, v in p.items()}
     lights = model.with_light_cache(inputs.buffers, inputs.lights)
     term = model.terms[0]
-    assert set(lights.cached) == {term.cache_key} and inputs.lights.cached is None
+    # the term's blurs, and the screen visibility its shadows read (Term.shadow_bias)
+    assert set(lights.cached) == {term.cache_key, visibility_key(term.shadow_bias)}
+    assert inputs.lights.cached is None
     assert lights.cached[term.cache_key].shape[:2] == (2, term.options["n_blur"])
     want = np.asarray(jax.jit(model.render_lights)(p, inputs.buffers, inputs.lights))
     got = np.asarray(jax.jit(model.render_lights)(p, inputs.buffers, lights))
     assert want.max() > 0
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7 * want.max())
     # the cache of new light values does not retrace; a model without caching terms is unchanged
-    fn = _light_cache_fn((term,))
+    fn = _light_cache_fn((term,), model.shadow_biases)
     n = fn._cache_size()
     moved = dataclasses.replace(inputs.lights, light=inputs.lights.light._replace(
         intensity=inputs.lights.light.intensity * 2.0))
     model.with_light_cache(inputs.buffers, moved)
     assert fn._cache_size() == n == 1
-    lam = make_model("lambert", prior)
+    lam = make_model("lambert", prior, shadows=False)
     assert not lam.light_cached and lam.with_light_cache(inputs.buffers, inputs.lights) is inputs.lights

@@ -99,6 +99,31 @@ def test_render_lights_matches_loop(config):
     assert float(jnp.max(jnp.abs(stack[0] - stack[1]))) > 1e-4
 
 
+@pytest.mark.parametrize("config", CONFIGS)
+def test_the_cached_screen_visibility_is_the_computed_one_and_every_reader_declares_it(config, monkeypatch):
+    """``Model.with_light_cache`` stores each light's screen visibility at every bias a term
+    declares (``Term.shadow_bias``): rendering from the cache gives the images computed without
+    it, and no term computes a screen visibility itself once the cache is there (an undeclared
+    reader would be recomputed at every fit evaluation)."""
+    import difftrans.render.model as M
+
+    kinds = ("point", "spot", "directional")
+    buf, lights = F.random_case(23, h=H, w=W, kind=kinds, n_lights=len(kinds))
+    m = F.make(config)
+    p = F.params_of(config, seed=3)
+    want = m.render_lights(p, buf, lights)
+    cached = m.with_light_cache(buf, lights)
+    assert bool(m.shadow_biases) == any(k.startswith("screen visibility:") for k in (cached.cached or {}))
+
+    def uncached(*a, **k):
+        raise AssertionError(f"{config}: a term computed the screen visibility its model did not declare")
+
+    monkeypatch.setattr(M, "_screen_visibility", uncached)
+    got = m.render_lights(p, buf, cached)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5,
+                               atol=1e-6 * float(jnp.max(jnp.abs(want))))
+
+
 # ---------------------------------------------------------------------------------------------
 # gradients
 # ---------------------------------------------------------------------------------------------
