@@ -512,7 +512,8 @@ def export_cmd(params: Annotated[str, typer.Argument(help="params.json written b
                fmt: Annotated[str, typer.Option("--format", help="glsl|hlsl|textures|json|gltf")],
                scene: Annotated[str | None, typer.Option(
                    "--scene", help="gltf: the scene the params were fitted on (preset name or "
-                                   ".toml path; checked against the params' scene hash)")] = None):
+                                   ".toml path; checked against the params' scene hash)")] = None,
+               overwrite: OverwriteOpt = False):
     """Export fitted parameters as a GLSL/HLSL shader, lookup textures, engine settings (JSON) or a
     glTF of the scene's mesh with KHR material extensions."""
     from .export import export_command
@@ -526,7 +527,7 @@ def export_cmd(params: Annotated[str, typer.Argument(help="params.json written b
                          "`difftrans fit` wrote.")
     _environment(renders=False)
     check_output_folder(out)
-    typer.echo(export_command(params, fmt, out, scene))
+    typer.echo(export_command(params, fmt, out, scene, overwrite))
 
 
 @app.command()

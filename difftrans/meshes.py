@@ -687,6 +687,11 @@ def _spherical_uv(vertices: np.ndarray, faces: np.ndarray):
     return vmap, faces.astype(np.int32), uv, np.zeros(len(faces), np.int32)
 
 
+#: a closed mesh must enclose more than this × area^1.5 (a sphere: 0.094; a 10 × 10 mm plate
+#: 0.01 mm thick: 3.5e-4); below, its "interior" is round-off of coplanar or folded faces
+MIN_VOLUME_RATIO = 1e-6
+
+
 def _check_extent(verts: np.ndarray, faces: np.ndarray, source: str, field_: str, scale: float):
     """Refuse a mesh too small, too large or without surface (collinear / coincident vertices)."""
     lo, hi = verts.min(0), verts.max(0)
@@ -757,6 +762,12 @@ def make_mesh(tm: trimesh.Trimesh, *, source: str, scale: float = 1.0,
     merged = trimesh.Trimesh(verts, faces, process=False)
     merged.merge_vertices()
     watertight = bool(merged.is_watertight and merged.is_winding_consistent)
+    if watertight:
+        volume, area = abs(float(merged.volume)), float(merged.area)
+        if not volume > MIN_VOLUME_RATIO * area ** 1.5:
+            raise FieldError(field_, f"{source} is closed but encloses {volume:.3g} mm³ for {area:.3g} mm² "
+                             "of surface: no interior for the medium (coplanar or folded faces); "
+                             "export the solid itself.")
     if watertight and merged.volume < 0:  # inside-out: flip so normals point outward
         faces = faces[:, ::-1]
         merged.invert()

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from .errors import FieldError
+from .materials import ETA_MAX
 
 PARAMS_FORMAT = "difftrans-params"
 PARAMS_VERSION = 1
@@ -144,6 +145,13 @@ def _require(doc: dict, key: str, kind, what: str):
     return doc[key]
 
 
+def _has_bool(v) -> bool:
+    """Whether a JSON value (number or nested lists) holds a boolean (NumPy reads true as 1.0)."""
+    if isinstance(v, bool):
+        return True
+    return isinstance(v, list | tuple) and any(_has_bool(x) for x in v)
+
+
 def _same(a, b) -> bool:
     if isinstance(a, bool) or isinstance(b, bool):
         return a is b or a == b
@@ -174,15 +182,18 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
     terms = _require(doc, "terms", dict, "each term's options (an object)")
     flat = _require(doc, "params", dict, "the parameters (an object of 'term.field' lists)")
     eta = _require(doc, "eta", int | float, "the boundary index of refraction (a number)")
-    if isinstance(eta, bool) or not math.isfinite(eta) or eta < 1.0:
-        raise FieldError("eta", f"expected a relative index of refraction >= 1, got {eta!r}.")
+    if isinstance(eta, bool) or not math.isfinite(eta) or not 1.0 <= eta <= ETA_MAX:
+        raise FieldError("eta", f"expected a relative index of refraction in [1, {ETA_MAX:g}] "
+                         f"(a scene's bounds), got {eta!r}.")
     boundary = _require(doc, "boundary", dict, "the boundary optics (an object)")
     btype = boundary.get("type")
     if btype not in BOUNDARY_TYPES:
         raise FieldError("boundary.type", f"use one of {BOUNDARY_TYPES}, got {btype!r}.")
     rough = boundary.get("roughness", 0.3)
-    if btype == "rough_dielectric" and (not isinstance(rough, int | float) or not rough > 0):
-        raise FieldError("boundary.roughness", f"a rough dielectric needs a GGX alpha > 0, got {rough!r}.")
+    if (isinstance(rough, bool) or not isinstance(rough, int | float) or not math.isfinite(rough)
+            or not 0.0 <= rough <= 1.0 or (btype == "rough_dielectric" and not rough > 0)):
+        raise FieldError("boundary.roughness", f"expected a GGX alpha in (0, 1] (a scene's bounds; "
+                         f"> 0 for a rough dielectric), got {rough!r}.")
     units = _require(doc, "units", dict, "the units (an object)")
     if units.get("length") != "mm":
         raise FieldError("units.length", f"the exporter's constants are in mm, got {units.get('length')!r}.")
@@ -224,10 +235,18 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
                 raise ValueError(f"params[{key!r}]: missing (term {t.name} needs fields "
                                  f"{', '.join(fields)}).")
             seen.add(key)
+            if _has_bool(flat[key]):
+                raise FieldError(f"params[{key!r}]", "expected numbers, got true/false; write the "
+                                 "values as numbers (a fitted parameter is never a boolean).")
             try:
                 arr = np.asarray(flat[key], dtype=np.float64)
             except (TypeError, ValueError):
                 raise ValueError(f"params[{key!r}]: expected a (nested) list of numbers.") from None
+            with np.errstate(over="ignore"):
+                wide = np.isfinite(arr) & ~np.isfinite(arr.astype(np.float32))
+            if wide.any():
+                raise FieldError(f"params[{key!r}]", f"value {arr[wide].flat[0]:g} overflows float32 "
+                                 "(|x| > 3.4e38), the precision every shader and texture stores.")
             want = tuple(spec.shape)
             if arr.size == 0 and int(np.prod(want)) == 0:  # JSON keeps no shape of an empty array
                 arr = arr.reshape(want)

@@ -58,6 +58,9 @@ LIGHT_NAME_MAX = 64
 LIGHT_NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 #: lights in a scene: each is a separate ground-truth render.
 MAX_LIGHTS = 1024
+#: a light's intensity at most (W/sr, or W/mm² for a directional light): renders are float32
+#: (≤ 3.4e38) and a point light 1 µm from the surface multiplies its intensity by 1e6
+MAX_INTENSITY = 1e20
 #: image size: pixels per side and in all (a float32 RGBA image per light at the maximum is 256 MiB).
 MAX_RESOLUTION_SIDE = 8192
 MAX_PIXELS = 4096 * 4096
@@ -88,7 +91,8 @@ def _numbers(path: str, value, n: int):
     return np.asarray([float(x) for x in items], float)
 
 
-def _vec(path: str, value, n: int = 3, *, positive: bool = False, nonneg: bool = False) -> tuple:
+def _vec(path: str, value, n: int = 3, *, positive: bool = False, nonneg: bool = False,
+         hi: float | None = None) -> tuple:
     arr = _numbers(path, value, n)
     if arr.size == 1 and n > 1:
         arr = np.repeat(arr, n)
@@ -100,6 +104,8 @@ def _vec(path: str, value, n: int = 3, *, positive: bool = False, nonneg: bool =
         raise SceneError(f"{path}: values must be > 0, got {arr.tolist()}.")
     if nonneg and np.any(arr < 0):
         raise SceneError(f"{path}: values must be >= 0, got {arr.tolist()}.")
+    if hi is not None and np.any(arr > hi):
+        raise SceneError(f"{path}: values must be <= {hi:g}, got {arr.tolist()}.")
     return tuple(float(x) for x in arr)
 
 
@@ -403,9 +409,13 @@ class Scene:
         """This scene with other lights (names checked as in a scene file) and split.
 
         Raises:
-            SceneError: an unsafe or repeated name, too many lights, an unknown held-out name.
+            SceneError: no light, an unsafe or repeated name, too many lights, an unknown
+                held-out name.
         """
         lights = tuple(lights)
+        if not lights:
+            raise SceneError("lights: a scene needs at least one light (as a scene file's "
+                             "[[lights]]); pass one or more Light values.")
         if len(lights) > MAX_LIGHTS:
             raise SceneError(f"lights: {len(lights)} lights, the limit is {MAX_LIGHTS} (each is a "
                              "ground-truth render).")
@@ -593,7 +603,7 @@ def _parse_light(path: str, t: dict, default_name: str) -> Light:
     if typ not in ("point", "spot", "directional"):
         raise SceneError(f"{path}.type: unknown light type {typ!r}; use point, spot or directional.")
     name = check_light_name(f"{path}.name", t["name"]) if "name" in t else default_name
-    intensity = _vec(f"{path}.intensity", t.get("intensity", 1.0), nonneg=True)
+    intensity = _vec(f"{path}.intensity", t.get("intensity", 1.0), nonneg=True, hi=MAX_INTENSITY)
     kw: dict = {"name": name, "type": typ, "intensity": intensity}
     if typ in ("point", "spot"):
         if "position" not in t:
@@ -662,7 +672,7 @@ def _parse_light_set(path: str, t: dict, centre: np.ndarray, camera_dir: np.ndar
     axis = _normalize(f"{path}.axis", _vec(f"{path}.axis", t.get("axis", (0.0, 1.0, 0.0))))
     elev = math.radians(_num(f"{path}.elevation", t.get("elevation", 0.0), lo=-90.0, hi=90.0))
     phase = math.radians(_num(f"{path}.phase", t.get("phase", 0.0)))
-    _vec(f"{path}.intensity", t.get("intensity", 1.0), nonneg=True)
+    _vec(f"{path}.intensity", t.get("intensity", 1.0), nonneg=True, hi=MAX_INTENSITY)
     if typ == "spot":
         cut = _num(f"{path}.cutoff_angle", t.get("cutoff_angle", 20.0), lo=0.0, hi=90.0, lo_open=True)
         if "beam_width" in t:
@@ -950,6 +960,11 @@ def load_scene(scene: str, *, resolution: tuple[int, int] | None = None) -> Scen
     Raises:
         SceneError: unknown preset, unreadable file, or invalid content.
     """
+    if isinstance(scene, os.PathLike):
+        scene = os.fspath(scene)
+    if not isinstance(scene, str) or not scene:
+        raise SceneError(f"scene: expected a preset name or a path to a .toml file (a non-empty "
+                         f"string), got {scene!r}.")
     presets = preset_scenes()
     if scene in presets:
         path, name = presets[scene], scene

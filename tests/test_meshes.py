@@ -370,6 +370,11 @@ def test_degenerate_and_tiny_meshes_fail_before_the_weld_and_atlas(monkeypatch):
         make_mesh(_ico(r=1.0, sub=1), source="x", scale=1e7)
     with pytest.raises(ValueError, match=r"^mesh\.atlas_resolution: "):
         make_mesh(_ico(sub=1), source="x", atlas_resolution=100000)
+    flat = trimesh.Trimesh(np.array([[0, 0, 0], [4, 0, 0], [0, 4, 0], [4, 4, 0.0]]),
+                           np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]]), process=False)
+    assert flat.is_watertight  # closed, yet all four vertices on one plane
+    with pytest.raises(ValueError, match=r"^mesh\.path: flat is closed but encloses 0 mm³"):
+        make_mesh(flat, source="flat")
     bad = trimesh.Trimesh(np.zeros((3, 3)), np.array([[0, 1, 5]]), process=False)
     with pytest.raises(ValueError, match=r"^mesh\.path: bad has faces that reference missing vertices"):
         make_mesh(bad, source="bad")

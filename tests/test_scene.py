@@ -210,6 +210,11 @@ BAD = {
     "no lights": (dict(lights=[]), r"lights: a scene needs"),
     "negative intensity": (dict(lights=[{"position": [0, 0, 80], "intensity": -1.0}]),
                            r"lights\[0\]\.intensity"),
+    # finite in float64, inf once rendered in float32 (issue 30: the cache refused it, unnamed)
+    "huge intensity": (dict(lights=[{"position": [0, 0, 80], "intensity": 1e300}]),
+                       r"^lights\[0\]\.intensity: values must be <= 1e\+20"),
+    "huge set intensity": (dict(light_sets=[{"count": 2, "intensity": 1e300}]),
+                           r"^light_sets\[0\]\.intensity: values must be <= 1e\+20"),
     "light without position": (dict(lights=[{"type": "point"}]), r"lights\[0\]\.position"),
     "unknown light type": (dict(lights=[{"type": "area", "position": [0, 0, 80]}]), r"lights\[0\]\.type"),
     "spot beam wider than cutoff": (dict(lights=[{"type": "spot", "position": [0, 0, 80],
@@ -247,6 +252,22 @@ def test_bad_input_names_the_field(case):
 def test_unknown_preset():
     with pytest.raises(SceneError, match=r"scene: unknown preset 'skin_spher'.*skin_sphere"):
         load_scene("skin_spher")
+
+
+@pytest.mark.parametrize("bad", [None, 123, "", ["skin_sphere"]])
+def test_the_api_refuses_what_the_cli_refuses(bad):
+    """``load_scene`` names the field for a non-string scene, and ``with_lights`` refuses an
+    empty list as the TOML loader does (issue 30: AttributeError, a scene without lights)."""
+    with pytest.raises(SceneError, match=r"^scene: expected a preset name or a path"):
+        load_scene(bad)
+
+
+def test_a_scene_without_lights_is_refused_by_the_api_too(tmp_path):
+    import pathlib
+
+    sc = load_scene(pathlib.Path(preset_scenes()["skin_sphere"]))  # a path object loads
+    with pytest.raises(SceneError, match=r"^lights: a scene needs at least one light"):
+        sc.with_lights([])
 
 
 def test_missing_mesh_file(tmp_path):

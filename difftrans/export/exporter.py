@@ -17,10 +17,11 @@ Formats and the files they write (``MODEL`` = the params' model name):
 =========== ==============================================================================
 
 Nothing is half-written on error: the params file is validated and every file's content computed
-before the first byte is written; files go to a hidden temporary folder next to ``out_dir``
-(through :func:`difftrans.imageio.atomic_write`) and are then moved in with ``os.replace`` (the
-whole folder is renamed when ``out_dir`` does not exist yet). Existing files of other formats in
-``out_dir`` are left alone.
+before the first byte is written; files go to a hidden temporary folder inside ``out_dir``
+(through :func:`difftrans.imageio.atomic_write`) and are then moved in with ``os.replace``.
+:func:`export` guards the folder as every command does (``difftrans-outputs.json``, one record per
+format): a user's files are never replaced without ``overwrite``, a rerun of a format removes
+only the files its previous run wrote, and the files of other formats stay.
 """
 
 from __future__ import annotations
@@ -99,41 +100,54 @@ def _write_text(path: str, text: str):
         f.write(text)
 
 
-def export_loaded(lp: LoadedParams, fmt: str, out_dir: str, scene=None) -> list[str]:
-    """Export an already loaded model (see :func:`export`); returns the written paths."""
-    plan = _plan(lp, fmt, scene)
+def export_loaded(lp: LoadedParams, fmt: str, out_dir: str, scene=None, *,
+                  overwrite: bool | None = None) -> list[str]:
+    """Export an already loaded model (see :func:`export`); returns the written paths.
+
+    ``overwrite``: None writes without an output record (the caller owns ``out_dir``); a bool
+    guards the folder as every command does (:class:`~difftrans.imageio.OutputFolder`, one record
+    per format, ``export-<fmt>``): a non-empty folder or a file difftrans did not write is refused
+    unless True, before anything is computed."""
     out_dir = os.path.abspath(out_dir)
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise FieldError("out", f"{out_dir!r} exists and is not a folder.")
-    parent = os.path.dirname(out_dir)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=f".tmp-export-{os.path.basename(out_dir)}-", dir=parent)
+        raise FieldError("--out", f"{out_dir!r} exists and is not a folder.")
+    guard = None if overwrite is None else imageio.OutputFolder(out_dir, f"export-{fmt}", overwrite=overwrite)
+    plan = _plan(lp, fmt, scene)
+    created = not os.path.exists(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    # staged inside the folder (a hidden .tmp- entry, never a user's file): an interrupted
+    # export leaves nothing beside --out
+    tmp = tempfile.mkdtemp(prefix=".tmp-export-", dir=out_dir)
     try:
-        os.chmod(tmp, 0o755)  # mkdtemp's 0700 would stick when the folder is renamed into place
         for writer in plan.values():
             writer(tmp)
         names = sorted(os.listdir(tmp))
+        if guard is not None:
+            guard.begin(names)  # refuses a user's file of one of these names
         for n in names:  # atomic_write's temporary files are private (0600); these are for sharing
             os.chmod(os.path.join(tmp, n), 0o644)
-        if not os.path.exists(out_dir):
-            os.rename(tmp, out_dir)
-        else:
-            for n in names:
-                os.replace(os.path.join(tmp, n), os.path.join(out_dir, n))
-            os.rmdir(tmp)
+            os.replace(os.path.join(tmp, n), os.path.join(out_dir, n))
+        os.rmdir(tmp)
+        if guard is not None:
+            guard.commit(names)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             shutil.rmtree(tmp)
+        if created:
+            with contextlib.suppress(OSError):
+                os.rmdir(out_dir)  # only when empty: nothing was moved in
         raise
     return [os.path.join(out_dir, n) for n in names]
 
 
-def export(params_path: str, fmt: str, out_dir: str, scene=None) -> list[str]:
+def export(params_path: str, fmt: str, out_dir: str, scene=None, overwrite: bool = False) -> list[str]:
     """Export a fitted ``params.json`` as ``fmt`` (glsl|hlsl|textures|json|gltf) into ``out_dir``.
 
     Args:
         scene: for ``gltf`` only: the scene the parameters were fitted on (a preset name, a
             ``.toml`` path or a :class:`~difftrans.scene.Scene`).
+        overwrite: write into a folder holding files difftrans did not write, and replace a
+            file of a name the format writes (as ``--overwrite``); without it, refused.
 
     Returns:
         the paths written.
@@ -144,11 +158,11 @@ def export(params_path: str, fmt: str, out_dir: str, scene=None) -> list[str]:
     """
     if fmt not in FORMATS:
         raise FieldError("format", f"use one of {', '.join(FORMATS)}, got {fmt!r}.")
-    return export_loaded(load_params(params_path), fmt, out_dir, scene)
+    return export_loaded(load_params(params_path), fmt, out_dir, scene, overwrite=bool(overwrite))
 
 
-def export_command(params: str, fmt: str, out: str, scene: str | None = None) -> str:
-    """What ``difftrans export PARAMS --format FMT --out DIR [--scene S]`` runs: the one-line
-    summary to print."""
-    paths = export(params, fmt, out, scene)
+def export_command(params: str, fmt: str, out: str, scene: str | None = None, overwrite: bool = False) -> str:
+    """What ``difftrans export PARAMS --format FMT --out DIR [--scene S] [--overwrite]`` runs: the
+    one-line summary to print."""
+    paths = export(params, fmt, out, scene, overwrite)
     return f"wrote {len(paths)} file(s) to {os.path.abspath(out)}: " + ", ".join(os.path.basename(p) for p in paths)

@@ -143,6 +143,23 @@ class Unit(Bounded):
     hi: float = 1.0
 
 
+#: a stored ramp step against the ramp's direction is round-off up to this share of its largest value
+MONOTONE_TOL = 1e-6
+
+
+def _monotone_problem(x, rising: bool) -> str | None:
+    """Why ``x`` is not monotone along axis 0 (beyond float32 round-off of a stored ramp), or None."""
+    if x.shape[0] < 2:
+        return None
+    step = np.diff(x, axis=0) * (1.0 if rising else -1.0)
+    worst = float(step.min())
+    if worst < -MONOTONE_TOL * max(float(np.abs(x).max()), 1e-30):
+        k = int(np.unravel_index(int(np.argmin(step)), step.shape)[0])
+        return (f"values must {'rise' if rising else 'fall'} along axis 0 (a monotone ramp), but "
+                f"entry {k + 1} {'falls' if rising else 'rises'} by {abs(worst):g} from entry {k}.")
+    return None
+
+
 @dataclass(frozen=True)
 class MonotoneDecreasing(Constraint):
     """A positive ramp falling along axis 0: x₀ = softplus(u₀)·scale, xₖ = xₖ₋₁·sigmoid(uₖ)
@@ -183,7 +200,11 @@ class MonotoneDecreasing(Constraint):
         return jnp.flip(jnp.cumsum(jnp.flip(z, 0), axis=0), 0)
 
     def _check(self, x):
-        return f"values must be >= 0, got min {x.min():g}." if np.any(x < 0) else None
+        if np.any(x < 0):
+            return f"values must be >= 0, got min {x.min():g}."
+        if self.unit and x.shape[0] and np.any(x[0] > 1.0 + 1e-6):
+            return f"the first value must be <= 1, got max {x[0].max():g}."
+        return _monotone_problem(x, rising=False)
 
 
 @dataclass(frozen=True)
@@ -213,7 +234,9 @@ class MonotoneIncreasing(Constraint):
         return jnp.cumsum(z, axis=0)
 
     def _check(self, x):
-        return f"values must be >= 0, got min {x.min():g}." if np.any(x < 0) else None
+        if np.any(x < 0):
+            return f"values must be >= 0, got min {x.min():g}."
+        return _monotone_problem(x, rising=True)
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,17 @@ BAD = {
     "units": (lambda d: d["units"].update(length="cm"), r"^units.length: .*mm"),
     "boundary": (lambda d: d["boundary"].update(type="mirror"), r"^boundary.type: "),
     "not_numbers": (lambda d: _set(d["params"], "wrap.wrap", ["a", "b", "c"]), r"params\['wrap.wrap'\]: expected .*numbers"),
+    # finite in float64, inf in the float32 every shader and texture stores
+    "float32_overflow": (lambda d: d["params"]["transmission.ramp"].__setitem__(0, [1e39] * 3),
+                         r"params\['transmission.ramp'\]: value 1e\+39 overflows float32"),
+    "boolean": (lambda d: _set(d["params"], "wrap.albedo", [True, False, True]),
+                r"params\['wrap.albedo'\]: expected numbers, got true/false"),
+    # the monotone ramp's constraint is a real check: a rising ramp is not one it produces
+    "not_monotone": (lambda d: _set(d["params"], "transmission.ramp", [[0.1 * (k + 1)] * 3 for k in range(8)]),
+                     r"params\['transmission.ramp'\]: values must fall along axis 0.*entry \d+ rises by 0.1 "),
+    "eta_range": (lambda d: _set(d, "eta", 1e6), r"^eta: .*in \[1, 3\]"),
+    "roughness_type": (lambda d: d["boundary"].update(roughness=[1]), r"^boundary.roughness: "),
+    "roughness_range": (lambda d: d["boundary"].update(roughness=2.0), r"^boundary.roughness: .*\(0, 1\]"),
 }
 
 
@@ -103,7 +114,7 @@ def test_failure_while_writing_leaves_out_dir_untouched(good_doc, tmp_path, monk
     out = tmp_path / "out"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
-    export(path, "glsl", str(out))
+    export(path, "glsl", str(out), overwrite=True)  # a folder holding a user's file: only with overwrite
     before = {p.name: p.read_bytes() for p in out.iterdir()}
 
     def boom(*a, **k):
@@ -149,3 +160,37 @@ def test_shape_errors_name_each_field(good_doc):
             d["params"][key] = np.zeros(np.shape(d["params"][key]) + (2,)).tolist()
             with pytest.raises(ValueError, match=rf"params\['{key}'\]: expected shape"):
                 parse_params(d)
+
+
+def test_export_guards_the_users_files(good_doc, tmp_path, capsys):
+    """``export`` keeps the output record every command keeps (issue 30: ``--format json`` replaced
+    a user's ``engine.json``): a user's file of a name the format writes, or a folder of the
+    user's files, is refused with exit 2 naming --out and left unchanged; ``--overwrite`` replaces
+    it; a rerun replaces its own files and the other formats' files stay."""
+    from difftrans.cli import main
+
+    (tmp_path / "fit").mkdir()
+    path = X.write_document(good_doc, tmp_path / "fit")
+    mine = tmp_path / "d"
+    mine.mkdir()
+    (mine / "engine.json").write_text("my settings")
+    with pytest.raises(SystemExit) as exc:
+        main(["export", path, "--format", "json", "--out", str(mine)])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.lstrip().startswith("error: --out: ")
+    assert (mine / "engine.json").read_text() == "my settings"
+    assert sorted(os.listdir(mine)) == ["engine.json"]  # no record, no staging folder left
+    assert main(["export", path, "--format", "json", "--out", str(mine), "--overwrite"]) == 0
+    assert json.loads((mine / "engine.json").read_text())["model"] == "depthmap"
+
+    ours = tmp_path / "ours"
+    assert main(["export", path, "--format", "glsl", "--out", str(ours)]) == 0
+    glsl = sorted(os.listdir(ours))
+    assert main(["export", path, "--format", "json", "--out", str(ours)]) == 0
+    assert main(["export", path, "--format", "glsl", "--out", str(ours)]) == 0  # its own files: replaced
+    assert set(glsl) | {"engine.json"} == set(os.listdir(ours))
+    (ours / "glsl.json").write_text("edited by hand")  # changed since: the user's from now on
+    with pytest.raises(SystemExit) as exc:
+        main(["export", path, "--format", "glsl", "--out", str(ours)])
+    assert exc.value.code == 2 and (ours / "glsl.json").read_text() == "edited by hand"
+    assert not [n for n in os.listdir(ours) if n.startswith(".tmp-")]

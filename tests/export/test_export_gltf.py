@@ -145,5 +145,5 @@ def test_cli_refuses_a_wrong_or_missing_scene_before_writing(tmp_path, capsys):
     assert code == 2 and "only the gltf format" in err and not out.exists()
     code, err = _cli(["export", params, "--format", "gltf", "--out", out, "--scene", SCENE], capsys)
     assert code == 0, err
-    assert _listing(out) == ["difftrans_lambert.bin", "difftrans_lambert.gltf"]
+    assert _listing(out) == ["difftrans-outputs.json", "difftrans_lambert.bin", "difftrans_lambert.gltf"]
     assert _listing(tmp_path) == sorted(before + ["out"])

@@ -90,7 +90,8 @@ def test_real_params_file_round_trip(tmp_path):
     assert {"difftrans_depthmap.glsl", "glsl.json", "difftrans_depthmap.hlsl", "hlsl.json",
             "transmission_ramp.linear16.png", "transmission_ramp.linear.exr", "textures.json",
             "engine.json"} == names
-    assert sorted(p.name for p in out.iterdir()) == sorted(names)
+    # and the output record (difftrans-outputs.json: one entry per format)
+    assert sorted(p.name for p in out.iterdir()) == sorted(names | {"difftrans-outputs.json"})
     model, params, tables = reimport(str(out), "exr")
     assert not tables
     for t in model.terms:

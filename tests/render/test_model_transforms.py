@@ -142,3 +142,19 @@ def test_gradients_of_the_transforms_are_finite_and_nonzero():
         g = np.asarray(jax.grad(lambda x: jnp.sum(c.forward(x) * w))(u))  # noqa: B023
         assert np.all(np.isfinite(g)), c
         assert np.any(g != 0), c
+
+
+@settings(settings.get_profile("model"))
+@given(u=U)
+def test_every_constraint_accepts_what_it_produces_and_the_ramps_refuse_a_wrong_step(u):
+    """``Constraint.check`` (what a params document is validated with) accepts every value the
+    constraint's transform makes, and the monotone ramps refuse a ramp stepping the other way."""
+    for c in ALL:
+        x = np.asarray(c.forward(jnp.asarray(u)), np.float64)
+        assert c.check(x) is None, (c, x)
+    up = np.linspace(0.1, 0.8, SHAPE[0])[:, None] * np.ones(SHAPE)
+    assert MonotoneIncreasing().check(up) is None
+    assert "must rise" in MonotoneIncreasing().check(up[::-1])
+    assert MonotoneDecreasing().check(up[::-1]) is None
+    assert "must fall" in MonotoneDecreasing().check(up)
+    assert "first value must be <= 1" in MonotoneDecreasing(unit=True).check(2.0 * up[::-1])
