@@ -67,7 +67,7 @@ class BenchConfig:
     vg_res: int = 256
     vg_lights: int = 4
     fit_models: tuple = MODEL_NAMES
-    fit_optimizers: tuple = ("adam", "lbfgs")
+    fit_optimizers: tuple = ("auto", "adam", "lbfgs")  # the library default first, then the two it replaced
     fit_res: int = 256
     fit_lights: int = 8
     fit_steps: int = 300

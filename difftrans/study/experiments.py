@@ -139,18 +139,22 @@ def cost(p: dict) -> list[dict]:
 
 
 def sensitivity(p: dict) -> list[dict]:
-    """Probe models fitted at each (training spp, fit-view resolution), scored at ``res`` against
-    the same fixed references."""
+    """Models fitted at each (training spp, fit-view resolution), scored at ``res`` against the
+    same fixed references: the first study candidates of ``families`` (registry names), or the
+    two probes without it."""
     from dataclasses import replace
 
     from ..fit.fitting import prepare_data
     from ..fit.report import baseline_fit
     from ..fit.selection import build
     from ..render.registry import baseline_model
-    from .cases import fit_case_model, scene_resolution
+    from .cases import families, fit_case_model, scene_resolution
 
     sc = _scene(p)
-    probes = [probe_candidates(), probe_candidates(needs="depth_map")]
+    if p.get("families"):
+        probes = [f.candidates[0] for f in families(sc.kind, 1, only=tuple(p["families"]))]
+    else:
+        probes = [probe_candidates(), probe_candidates(needs="depth_map")]
     models = {c.label: build(c, sc) for c in probes}
     passes = baseline_model(sc.kind).passes.union(*(m.passes for m in models.values()))
     cfg = _cfg(p)

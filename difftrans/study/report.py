@@ -16,8 +16,10 @@ from datetime import date
 
 import numpy as np
 
-__all__ = ["write_table", "write_results_md", "claim_summary", "cost_table", "pareto_front", "conclusion", "frontier",
-           "moonshot", "THRESHOLD"]
+from ..errors import FieldError
+
+__all__ = ["write_table", "write_results_md", "claim_summary", "cost_table", "pareto_front", "conclusion",
+           "frontier", "moonshot", "smallest_fit_view", "THRESHOLD", "FIT_VIEW_TOL"]
 
 #: the claim: 90 % of the look
 THRESHOLD = 0.9
@@ -85,6 +87,46 @@ def cost_table(table) -> dict:
         out[(r["scene"], r["model"])] = {"jax_ms": float(r["jax_ms"]),
                                          "glsl_ms": float(r.get("glsl_ms", np.nan)), "res": r["res"]}
     return out
+
+
+#: a fit view is enough when the next larger one moves the held-out look by at most this
+FIT_VIEW_TOL = 0.01
+
+
+def smallest_fit_view(rows, tol: float = FIT_VIEW_TOL) -> dict:
+    """The fit resolution the measurements support (issue 24's rule): per (case, model), the
+    smallest fit view whose held-out look is within ``tol`` of the look at every larger view
+    measured (so a look that dips and recovers does not stop the search early); overall, the
+    largest of those choices (every case within ``tol``).
+
+    Args:
+        rows: dicts (or a DataFrame's records) with ``case`` (any key of a case), ``model``,
+            ``fit_res`` and ``look``.
+
+    Returns:
+        ``{"fit_res": overall choice, "per_case": {(case, model): choice}, "largest": the
+        largest view measured}``; a (case, model) measured at one view only chooses that view.
+
+    Raises:
+        ValueError: no rows, or a row without those fields.
+    """
+    rows = list(rows)
+    if not rows:
+        raise FieldError("rows", "no sensitivity rows to choose a fit view from.")
+    looks: dict = {}
+    for r in rows:
+        try:
+            key, res, look = (r["case"], r["model"]), int(r["fit_res"]), float(r["look"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise FieldError("rows", f"each row needs case, model, fit_res and look ({exc}).") from None
+        looks.setdefault(key, {})[res] = look
+    per_case = {}
+    for key, by_res in looks.items():
+        views = sorted(by_res)
+        per_case[key] = next(v for i, v in enumerate(views)
+                             if all(abs(by_res[v] - by_res[w]) <= tol + 1e-12 for w in views[i + 1:]))
+    largest = max(max(v) for v in looks.values())
+    return {"fit_res": max(per_case.values()), "per_case": per_case, "largest": largest}
 
 
 def claim_summary(table) -> list[dict]:
@@ -311,6 +353,24 @@ def _table_md(df, cols, fmt=None, names=None) -> list[str]:
     for _, r in (df.iterrows() if hasattr(df, "iterrows") else enumerate(df)):
         lines.append("| " + " | ".join(cell(r.get(c, ""), c) for c in cols) + " |")
     return lines
+
+
+def _fit_view_lines(table, cfg) -> list[str]:
+    """The sentence that applies :func:`smallest_fit_view` to the sensitivity rows at their most
+    training spp, against the fit view the study used."""
+    d = _rows(table, "sensitivity") if not table.empty else None
+    if d is None or not len(d) or "fit_res" not in d:
+        return ["(no sensitivity rows: no fit view measured)"]
+    d = d[d["train_spp"] == d["train_spp"].max()] if "train_spp" in d else d
+    recs = [{**r, "case": f"{r.get('scene', '')}/{r.get('material', '')}"} for r in d.to_dict("records")]
+    got = smallest_fit_view(recs)
+    used = getattr(cfg, "fit_res", None)
+    verdict = ("" if used is None else
+               f" The study fitted at {used} px: " + ("supported." if used >= got["fit_res"] else
+                                                     f"**below** the {got['fit_res']} px these rows ask for."))
+    return [f"By these rows the smallest fit view whose look is within {FIT_VIEW_TOL} of every larger "
+            f"one measured (up to {got['largest']} px) is **{got['fit_res']} px** on every probe and "
+            f"material.{verdict}"]
 
 
 def _setup_lines(table, cfg) -> list[str]:
@@ -583,6 +643,7 @@ def write_results_md(table, out: str, cfg, chart_files: list[str], failed: list,
         "### Training ground truth: spp and fit resolution", "",
         *sub("sensitivity", ["material", "model", "fit_res", "train_spp", "look", "look_lo", "look_hi", "de"],
              {"fit_res": 0, "train_spp": 0}, ["material", "model", "fit_res", "train_spp"]), "",
+        *_fit_view_lines(table, cfg), "",
         *img("sensitivity.png", "training spp sensitivity"),
         "### Depth-map thickness: concavity and thin parts", "",
     ]

@@ -70,6 +70,10 @@ class StudyConfig:
             None: the same as on the sphere). The default leaves out the three slowest-fitting
             families (tsd, tsd_tsm, ssss: 58 % of the fit seconds of the medium sweep, cross-
             validated looks 0.13–0.31 on the sphere) so that the sweep fits its budget.
+        sensitivity_families: the families of the fit-view and training-spp sensitivity rows
+            (their first study candidates; None: the two probes, the cheapest family and the
+            cheapest that reads the depth map). The default adds the view-dependent table, the
+            family the audit found most sensitive to the fit view (issue 24).
         oracle / ceiling: run the oracle fits and the input-ceiling regressor.
         stack: how many of the best cross-validated tricks join the input ceiling's bases (their
             images per fold), so that the ceiling can draw each of them and is a bound on them.
@@ -96,6 +100,7 @@ class StudyConfig:
     families: tuple | None = None
     shape_families: tuple | None = ("lambert", "wrap", "filament", "twosided", "depthmap", "preintegrated",
                                     "lut", "transmittance", "localthickness", "combined")
+    sensitivity_families: tuple | None = ("wrap", "depthmap", "lut")
     oracle: bool = True
     ceiling: bool = True
     mitsuba_spp: tuple = (1, 4, 16)
@@ -124,7 +129,7 @@ class StudyConfig:
                            trees=(("max_iter", 30), ("pixels", 2000)), cost_res=32,
                            materials=("skin1",), other_materials=None, scenes=("skin_sphere",),
                            dielectric_scene=None, failure_res=16, failure_score_spp=32,
-                           failure_steps=15, shape_families=None)
+                           failure_steps=15, shape_families=None, sensitivity_families=None)
 
     @staticmethod
     def medium_config() -> StudyConfig:
@@ -193,6 +198,15 @@ class StudyConfig:
         return " ".join(parts)
 
 
+#: the fit views the sensitivity rows measure (with the study's own and the claim view), at
+#: most the claim view: the rows :func:`~.report.smallest_fit_view` chooses the default from
+SENSITIVITY_FIT_VIEWS = (16, 32, 64, 128)
+
+
+def _fit_views(cfg: StudyConfig) -> list[int]:
+    return sorted({v for v in SENSITIVITY_FIT_VIEWS if v <= min(cfg.res)} | {cfg.fit_res, min(cfg.res)})
+
+
 def plan(cfg: StudyConfig) -> list[Task]:
     """Every task of the sweep, in a sensible order (the claim table first)."""
     q = cfg.quick  # tiny settings lists
@@ -213,7 +227,9 @@ def plan(cfg: StudyConfig) -> list[Task]:
         tasks.append(Task("sensitivity", {**fp, "res": min(cfg.res), "score_spp": cfg.failure_score_spp,
                                           "scene": first, "material": mat,
                                           "spp_list": [4, 8] if q else [16, 32, 64],
-                                          "fit_res_list": [min(cfg.res)] if q else [cfg.fit_res, min(cfg.res)]}))
+                                          "families": (list(cfg.sensitivity_families)
+                                                       if cfg.sensitivity_families else None),
+                                          "fit_res_list": [min(cfg.res)] if q else _fit_views(cfg)}))
     tasks.append(Task("rr_bias", {"material": cfg.rr_material, "rr_res": 16 if q else 48,
                                   "passes": 2 if q else 8, "ref_passes": 4 if q else 128,
                                   "pass_spp": 8 if q else 32}))
@@ -450,6 +466,13 @@ def _check_config(cfg: StudyConfig, workers: int | None) -> None:
         bad = [f for f in cfg.families if f not in MODELS]
         if bad or not cfg.families:
             raise FieldError("families", f"unknown model(s) {bad!r}; choose from {', '.join(MODELS)}.")
+    if cfg.sensitivity_families is not None:
+        from ..render.registry import MODELS
+
+        bad = [f for f in cfg.sensitivity_families if f not in MODELS]
+        if bad or not cfg.sensitivity_families:
+            raise FieldError("sensitivity_families", f"unknown model(s) {bad!r}; choose from "
+                             f"{', '.join(MODELS)}, or None for the two probes.")
     if len(cfg.res) != 2:
         raise FieldError("res", f"expected (width, height), got {cfg.res!r}.")
     for v in cfg.res:

@@ -220,6 +220,12 @@ def test_plan_scope_and_config_checks():
     assert cases(one) == {("skin_sphere", "skin1")}
     assert {t.params["scene"] for t in plan(one) if t.kind == "cost"} == {"skin_sphere"}
     assert "--case skin_sphere/skin1" in one.command("experiments", ["claim"])
+    # the fit-view rows: every measured view up to the claim view, the study's own among them
+    sens = [t.params for t in plan(StudyConfig()) if t.kind == "sensitivity"]
+    assert sens and all(p["fit_res_list"] == [16, 32, 64, 128] and p["families"] == ["wrap", "depthmap", "lut"]
+                        for p in sens)
+    assert {tuple(t.params["fit_res_list"]) for t in plan(StudyConfig.medium_config())
+            if t.kind == "sensitivity"} == {(16, 32, 64)}
     lut = replace(StudyConfig.medium_config(), scenes=("torus", "ear_slab"), families=("lambert", "lut"))
     assert lut.command("x").startswith("difftrans study --medium --out x")
     assert "--scene torus --scene ear_slab --family lambert --family lut" in lut.command("x")
@@ -228,6 +234,7 @@ def test_plan_scope_and_config_checks():
     for bad, field in ((replace(QUICK, only_cases=("nowhere/skin1",)), "only_cases"),
                        (replace(QUICK, families=("nope",)), "families"),
                        (replace(QUICK, fit_res=3), "fit_res"),
+                       (replace(QUICK, sensitivity_families=("lut", "nope")), "sensitivity_families"),
                        (replace(QUICK, dielectric_materials=("jelly",)), "dielectric_materials")):
         with pytest.raises(ValueError, match=f"^{field}:"):
             _check_config(bad, None)
