@@ -762,13 +762,12 @@ def make_mesh(tm: trimesh.Trimesh, *, source: str, scale: float = 1.0,
     merged = trimesh.Trimesh(verts, faces, process=False)
     merged.merge_vertices()
     watertight = bool(merged.is_watertight and merged.is_winding_consistent)
-    if watertight:
-        volume, area = abs(float(merged.volume)), float(merged.area)
-        if not volume > MIN_VOLUME_RATIO * area ** 1.5:
-            raise FieldError(field_, f"{source} is closed but encloses {volume:.3g} mm³ for {area:.3g} mm² "
-                             "of surface: no interior for the medium (coplanar or folded faces); "
-                             "export the solid itself.")
-    if watertight and merged.volume < 0:  # inside-out: flip so normals point outward
+    volume = float(merged.volume) if watertight else 0.0
+    if watertight and not abs(volume) > MIN_VOLUME_RATIO * float(merged.area) ** 1.5:
+        raise FieldError(field_, f"{source} is closed but encloses {abs(volume):.3g} mm³ for "
+                         f"{float(merged.area):.3g} mm² of surface: no interior for the medium "
+                         "(coplanar or folded faces); export the solid itself.")
+    if volume < 0:  # inside-out: flip so normals point outward
         faces = faces[:, ::-1]
         merged.invert()
 

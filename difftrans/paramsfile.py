@@ -190,10 +190,9 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
     if btype not in BOUNDARY_TYPES:
         raise FieldError("boundary.type", f"use one of {BOUNDARY_TYPES}, got {btype!r}.")
     rough = boundary.get("roughness", 0.3)
-    if (isinstance(rough, bool) or not isinstance(rough, int | float) or not math.isfinite(rough)
-            or not 0.0 <= rough <= 1.0 or (btype == "rough_dielectric" and not rough > 0)):
-        raise FieldError("boundary.roughness", f"expected a GGX alpha in (0, 1] (a scene's bounds; "
-                         f"> 0 for a rough dielectric), got {rough!r}.")
+    if isinstance(rough, bool) or not isinstance(rough, int | float) or not 0.0 < rough <= 1.0:
+        raise FieldError("boundary.roughness", f"expected a GGX alpha in (0, 1] (a scene's bounds), "
+                         f"got {rough!r}.")
     units = _require(doc, "units", dict, "the units (an object)")
     if units.get("length") != "mm":
         raise FieldError("units.length", f"the exporter's constants are in mm, got {units.get('length')!r}.")

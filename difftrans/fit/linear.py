@@ -171,8 +171,9 @@ def _weighted_gram(a: sp.csr_matrix):
     if int(np.sum(counts.astype(np.int64) ** 2)) > GRAM_PAIRS:  # dense rows: the plain product
         return lambda w: (a.T @ sp.diags(w) @ a).toarray()
     keys, rows, vals = [], [], []
-    for k in range(int(counts.max(initial=0))):
-        for m in range(int(counts.max(initial=0))):
+    most = int(counts.max(initial=0))
+    for k in range(most):
+        for m in range(most):
             r = np.flatnonzero((counts > k) & (counts > m))
             ik, im = a.indptr[r] + k, a.indptr[r] + m
             keys.append(a.indices[ik].astype(np.int64) * n + a.indices[im])
@@ -229,7 +230,7 @@ def linear_problem(model: Model, image: LinearImage, batch: tuple, loss: str, sm
         return jnp.asarray(m.reshape(-1, 3))
 
     elementwise = loss in ELEMENTWISE_LOSSES
-    a_live_t = a_live.T.tocsr()
+    a_live_t = a_live.T.tocsr() if elementwise else None
 
     def linearise(z):
         r, f = both(pixels(z), k, t, jsw)

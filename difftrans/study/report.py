@@ -89,7 +89,7 @@ def cost_table(table) -> dict:
     return out
 
 
-#: a fit view is enough when the next larger one moves the held-out look by at most this
+#: a fit view is enough when no larger one measured moves the held-out look by more than this
 FIT_VIEW_TOL = 0.01
 
 
@@ -369,8 +369,8 @@ def _fit_view_lines(table, cfg) -> list[str]:
                f" The study fitted at {used} px: " + ("supported." if used >= got["fit_res"] else
                                                      f"**below** the {got['fit_res']} px these rows ask for."))
     return [f"By these rows the smallest fit view whose look is within {FIT_VIEW_TOL} of every larger "
-            f"one measured (up to {got['largest']} px) is **{got['fit_res']} px** on every probe and "
-            f"material.{verdict}"]
+            f"one measured (up to {got['largest']} px) is **{got['fit_res']} px** on every family and "
+            f"material measured.{verdict}"]
 
 
 def _setup_lines(table, cfg) -> list[str]:

@@ -460,19 +460,14 @@ def _check_config(cfg: StudyConfig, workers: int | None) -> None:
         if bad or not cfg.only_cases:
             raise FieldError("only_cases", f"unknown case(s) {bad!r}; the sweep's cases are "
                              f"{', '.join(sorted(known_cases))}.")
-    if cfg.families is not None:
-        from ..render.registry import MODELS
+    for name, fams, alt in (("families", cfg.families, ""),
+                            ("sensitivity_families", cfg.sensitivity_families, ", or None for the two probes")):
+        if fams is not None:
+            from ..render.registry import MODELS
 
-        bad = [f for f in cfg.families if f not in MODELS]
-        if bad or not cfg.families:
-            raise FieldError("families", f"unknown model(s) {bad!r}; choose from {', '.join(MODELS)}.")
-    if cfg.sensitivity_families is not None:
-        from ..render.registry import MODELS
-
-        bad = [f for f in cfg.sensitivity_families if f not in MODELS]
-        if bad or not cfg.sensitivity_families:
-            raise FieldError("sensitivity_families", f"unknown model(s) {bad!r}; choose from "
-                             f"{', '.join(MODELS)}, or None for the two probes.")
+            bad = [f for f in fams if f not in MODELS]
+            if bad or not fams:
+                raise FieldError(name, f"unknown model(s) {bad!r}; choose from {', '.join(MODELS)}{alt}.")
     if len(cfg.res) != 2:
         raise FieldError("res", f"expected (width, height), got {cfg.res!r}.")
     for v in cfg.res:
