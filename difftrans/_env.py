@@ -33,6 +33,8 @@ import warnings
 from functools import lru_cache
 from types import ModuleType
 
+from .errors import EnvironmentProblem
+
 __all__ = ["find_libllvm", "mitsuba", "variant", "LLVM_HELP", "enable_jax_compilation_cache",
            "quiet_xla_logs"]
 
@@ -94,7 +96,8 @@ def mitsuba() -> ModuleType:
     """Import Mitsuba 3 with a working variant set and return the module.
 
     Raises:
-        RuntimeError: when ``DIFFTRANS_VARIANT`` names a variant that cannot be set.
+        EnvironmentProblem: (a RuntimeError) when ``DIFFTRANS_VARIANT`` names a variant that
+            cannot be set.
     """
     lib = find_libllvm()
     if lib and os.environ.get("DRJIT_LIBLLVM_PATH") != lib:
@@ -107,8 +110,8 @@ def mitsuba() -> ModuleType:
         try:
             mi.set_variant(wanted)
         except Exception as exc:  # mitsuba raises ImportError/AttributeError by variant
-            raise RuntimeError(
-                f"DIFFTRANS_VARIANT={wanted!r} cannot be used: {exc}. "
+            raise EnvironmentProblem(
+                "DIFFTRANS_VARIANT", f"{wanted!r} cannot be used: {exc}. "
                 f"Available variants: {mi.variants()}. {LLVM_HELP if 'llvm' in wanted else ''}"
             ) from exc
         return mi
@@ -161,7 +164,7 @@ def enable_jax_compilation_cache() -> str | None:
     an explicit JAX_COMPILATION_CACHE_DIR wins. Returns the folder used (None when off).
 
     Raises:
-        ValueError: the cache folder cannot be used (names ``DIFFTRANS_CACHE``; from
+        EnvironmentProblem: the cache folder cannot be used (names ``DIFFTRANS_CACHE``; from
             :func:`difftrans.cache.cache_root`).
     """
     if os.environ.get("DIFFTRANS_JAX_CACHE", "1") == "0":

@@ -23,7 +23,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import imageio
-from .errors import FieldError
+from .errors import EnvironmentProblem
 
 __all__ = ["cache_root", "make_key", "ImageCache", "ArrayCache"]
 
@@ -38,9 +38,9 @@ def cache_root() -> str:
     """The cache folder: ``$DIFFTRANS_CACHE`` or ``~/.cache/difftrans``, created on first use.
 
     Raises:
-        ValueError: the folder cannot be created or written (``DIFFTRANS_CACHE`` names a file, a
-            folder inside a file, or a folder without write permission); the message names
-            ``DIFFTRANS_CACHE`` and the fix.
+        EnvironmentProblem: the folder cannot be created or written (``DIFFTRANS_CACHE`` names a
+            file, a folder inside a file, or a folder without write permission); the message
+            names ``DIFFTRANS_CACHE`` and the fix.
     """
     env = os.environ.get("DIFFTRANS_CACHE")
     root = env or os.path.join(os.path.expanduser("~"), ".cache", "difftrans")
@@ -50,15 +50,15 @@ def cache_root() -> str:
     fix = ("set DIFFTRANS_CACHE to a folder you can write (it is created if missing), e.g. "
            "`export DIFFTRANS_CACHE=$HOME/.cache/difftrans`, or unset it")
     if os.path.exists(root) and not os.path.isdir(root):
-        raise FieldError("DIFFTRANS_CACHE", f"{source} is a file, not a folder; {fix}.")
+        raise EnvironmentProblem("DIFFTRANS_CACHE", f"{source} is a file, not a folder; {fix}.")
     try:
         os.makedirs(root, exist_ok=True)
         fd, probe = tempfile.mkstemp(prefix=".tmp-probe-", dir=root)
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise FieldError("DIFFTRANS_CACHE", f"{source} cannot be used as the cache folder "
-                         f"({exc.strerror or exc}); {fix}.") from None
+        raise EnvironmentProblem("DIFFTRANS_CACHE", f"{source} cannot be used as the cache folder "
+                                 f"({exc.strerror or exc}); {fix}.") from None
     _CHECKED.add(root)
     return root
 

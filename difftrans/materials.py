@@ -69,17 +69,17 @@ def _rgb(name: str, value, *, allow_zero: bool = True) -> tuple[float, float, fl
         items = list(value) if isinstance(value, list | tuple) else [value]
         ok = all(_is_number(x) for x in items)
     if not ok:
-        raise ValueError(f"material.{name}: expected 1 or 3 numbers (RGB, mm⁻¹), got {value!r}.")
+        raise FieldError(f"material.{name}", f"expected 1 or 3 numbers (RGB, mm⁻¹), got {value!r}.")
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.size == 1:
         arr = np.repeat(arr, 3)
     if arr.size != 3:
-        raise ValueError(f"material.{name}: expected 3 RGB values, got {arr.size}.")
+        raise FieldError(f"material.{name}", f"expected 3 RGB values, got {arr.size}.")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"material.{name}: values must be finite, got {arr.tolist()}.")
+        raise FieldError(f"material.{name}", f"values must be finite, got {arr.tolist()}.")
     if np.any(arr < 0) or (not allow_zero and np.any(arr == 0)):
         bound = "> 0" if not allow_zero else ">= 0"
-        raise ValueError(f"material.{name}: every channel must be {bound} (mm⁻¹), got {arr.tolist()}.")
+        raise FieldError(f"material.{name}", f"every channel must be {bound} (mm⁻¹), got {arr.tolist()}.")
     return (float(arr[0]), float(arr[1]), float(arr[2]))
 
 
@@ -207,12 +207,12 @@ def preset(name: str) -> Material:
     """A Jensen et al. 2001 material by name.
 
     Raises:
-        KeyError: with the list of known names.
+        FieldError: ``material.preset``, with the list of known names.
     """
     try:
         return JENSEN_PRESETS[name]
-    except KeyError:
-        raise KeyError(
-            f"material.preset: unknown material {name!r}; choose one of {', '.join(JENSEN_PRESETS)} "
+    except (KeyError, TypeError):  # TypeError: an unhashable name (a list from a TOML file)
+        raise FieldError(
+            "material.preset", f"unknown material {name!r}; choose one of {', '.join(JENSEN_PRESETS)} "
             "or give sigma_a and sigma_s_prime."
         ) from None

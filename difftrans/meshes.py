@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from .errors import FieldError
+from .errors import FieldError, InputError
 
 __all__ = ["MeshData", "BUILTIN_SHAPES", "SHAPE_PARAMS", "builtin", "check_shape_params",
            "estimate_faces", "load_mesh_file", "make_mesh", "uv_atlas",
@@ -326,7 +326,7 @@ def check_shape_params(shape: str, params: dict, field_prefix: str = "mesh") -> 
         ValueError: naming the field (``mesh.<parameter>``) and the allowed values.
     """
     if shape not in BUILTIN_SHAPES:
-        raise ValueError(f"{field_prefix}.shape: unknown built-in {shape!r}; choose one of "
+        raise FieldError(f"{field_prefix}.shape", f"unknown built-in {shape!r}; choose one of "
                          f"{', '.join(BUILTIN_SHAPES)} or give {field_prefix}.path.")
     spec = SHAPE_PARAMS[shape]
     unknown = sorted(set(params) - set(spec))
@@ -341,8 +341,8 @@ def check_shape_params(shape: str, params: dict, field_prefix: str = "mesh") -> 
         elif p.kind == "int":
             if k == "subdivisions" and _is_whole(v) and v > p.hi:
                 n = 20 * 4 ** min(int(v), 40)
-                raise ValueError(
-                    f"{path}: {v} would build {n:,} faces (about {_gib(n * BYTES_PER_FACE)} at "
+                raise FieldError(
+                    path, f"{v} would build {n:,} faces (about {_gib(n * BYTES_PER_FACE)} at "
                     f"~{BYTES_PER_FACE} bytes per face); the limit is {p.hi} ({20 * 4**p.hi:,} "
                     "faces, at most 0.6 px silhouette error even filling a 4096² image; 6 crashes xatlas): use "
                     f"subdivisions <= {p.hi}.")
@@ -361,7 +361,7 @@ def check_shape_params(shape: str, params: dict, field_prefix: str = "mesh") -> 
     if shape == "torus":
         d = _defaults(shape) | out
         if d["minor_radius"] >= d["major_radius"]:
-            raise ValueError(f"{field_prefix}.minor_radius: must be smaller than major_radius "
+            raise FieldError(f"{field_prefix}.minor_radius", "must be smaller than major_radius "
                              f"({d['major_radius']:g} mm) or the tube intersects itself, got "
                              f"{d['minor_radius']:g}.")
     return out
@@ -408,8 +408,8 @@ def builtin(shape: str, **params) -> trimesh.Trimesh:
     n = estimate_faces(shape, params)
     if n > MAX_FACES:
         tess = [k for k, p in SHAPE_PARAMS[shape].items() if p.kind in ("int", "ints2")]
-        raise ValueError(_faces_message(f"mesh.{', mesh.'.join(tess)}: {shape} would have", n,
-                                        f"lower {' or '.join(tess)}"))
+        raise FieldError(f"mesh.{', mesh.'.join(tess)}",
+                         _faces_message(f"{shape} would have", n, f"lower {' or '.join(tess)}"))
     fn = BUILTIN_SHAPES[shape][0]
     try:
         mesh = fn(**params)
@@ -428,8 +428,8 @@ def _check_atlas_resolution(resolution) -> int:
                          f"{hi}, got {resolution!r}.")
     r = int(resolution)
     if r > hi:
-        raise ValueError(
-            f"mesh.atlas_resolution: {r}² = {r * r:.3g} texels (about {_gib(r * r * XATLAS_BYTES_PER_TEXEL)} "
+        raise FieldError(
+            "mesh.atlas_resolution", f"{r}² = {r * r:.3g} texels (about {_gib(r * r * XATLAS_BYTES_PER_TEXEL)} "
             f"of xatlas packing bitmaps, and packing time growing with the square) is above the "
             f"limit {hi} ({_gib(hi * hi * XATLAS_BYTES_PER_TEXEL)}); the texture-space maps are at "
             f"most 4096² (uv_resolution), so use at most {hi} (512 is the default).")
@@ -454,8 +454,8 @@ def _quick_face_count(path: str, ext: str) -> int | None:
                     n = int.from_bytes(head[80:84], "little")
                     size = os.path.getsize(path)
                     if size != 84 + 50 * n:
-                        raise ValueError(
-                            f"mesh.path: {path!r} is not a valid binary STL file: its header counts "
+                        raise FieldError(
+                            "mesh.path", f"{path!r} is not a valid binary STL file: its header counts "
                             f"{n:,} triangles ({84 + 50 * n:,} bytes) but the file has {size:,} "
                             "bytes; export the mesh again.")
                     return n
@@ -493,9 +493,9 @@ def load_mesh_file(path: str) -> trimesh.Trimesh:
                          "Blender's Decimate modifier) or save it as binary PLY.")
     quick = _quick_face_count(path, ext)
     if quick is not None and quick > MAX_FACES:
-        raise ValueError(_faces_message(f"mesh.path: {path!r} has at least", quick,
-                                        "decimate it (e.g. Blender's Decimate modifier, or "
-                                        "trimesh's simplify_quadric_decimation)"))
+        raise FieldError("mesh.path", _faces_message(f"{path!r} has at least", quick,
+                                                     "decimate it (e.g. Blender's Decimate modifier, "
+                                                     "or trimesh's simplify_quadric_decimation)"))
     if ext in _TEXT_FORMATS:
         with open(path, "rb") as f:
             data = f.read()
@@ -520,9 +520,9 @@ def load_mesh_file(path: str) -> trimesh.Trimesh:
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise FieldError("mesh.path", f"{path!r} has no triangle faces.")
     if len(loaded.faces) > MAX_FACES:
-        raise ValueError(_faces_message(f"mesh.path: {path!r} has", len(loaded.faces),
-                                        "decimate it (e.g. Blender's Decimate modifier, or "
-                                        "trimesh's simplify_quadric_decimation)"))
+        raise FieldError("mesh.path", _faces_message(f"{path!r} has", len(loaded.faces),
+                                                     "decimate it (e.g. Blender's Decimate modifier, "
+                                                     "or trimesh's simplify_quadric_decimation)"))
     return loaded
 
 
@@ -550,7 +550,7 @@ def _face_charts(faces: np.ndarray, n_vertices: int) -> np.ndarray:
 
 
 def _atlas_faces_message(n: int) -> str:
-    return (f"mesh.uv: xatlas would have to unwrap {n:,} faces; the limit is {MAX_ATLAS_FACES:,} "
+    return (f"xatlas would have to unwrap {n:,} faces; the limit is {MAX_ATLAS_FACES:,} "
             "(its time grows faster than linearly: ~17-30 s at 80 000 faces): give the file its "
             "own UVs (uv = \"file\"), use uv = \"spherical\", or decimate the mesh.")
 
@@ -572,7 +572,7 @@ def uv_atlas(vertices: np.ndarray, faces: np.ndarray, *, resolution: int = 512,
 
     resolution = _check_atlas_resolution(resolution)
     if len(faces) > MAX_ATLAS_FACES:
-        raise ValueError(_atlas_faces_message(len(faces)))
+        raise FieldError("mesh.uv", _atlas_faces_message(len(faces)))
     v32 = np.ascontiguousarray(vertices, np.float32)
     f32 = np.ascontiguousarray(faces, np.uint32)
     digest = hashlib.sha256(v32.tobytes() + f32.tobytes()).hexdigest()
@@ -699,18 +699,18 @@ def _check_extent(verts: np.ndarray, faces: np.ndarray, source: str, field_: str
     tri = verts[faces]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
     if not (radius > 0 and area > 1e-12 * radius * radius):
-        raise ValueError(
-            f"{field_}: {source} has no surface: its {len(faces):,} faces have zero total area "
+        raise FieldError(
+            field_, f"{source} has no surface: its {len(faces):,} faces have zero total area "
             "(all vertices on one line or one point); export the actual surface.")
     if radius < MIN_RADIUS_MM:
-        raise ValueError(
-            f"mesh.scale: {source} is {radius:.3g} mm in bounding radius (mesh.scale = {scale:g} mm "
+        raise FieldError(
+            "mesh.scale", f"{source} is {radius:.3g} mm in bounding radius (mesh.scale = {scale:g} mm "
             f"per unit), below the {MIN_RADIUS_MM:g} mm minimum (about a wavelength of light, where "
             "radiative transfer no longer applies); set mesh.scale to the millimetres per file "
             "unit (1000 for a file in metres, 10 in centimetres) or make the shape larger.")
     if radius > MAX_RADIUS_MM:
-        raise ValueError(
-            f"mesh.scale: {source} is {radius:.3g} mm in bounding radius (mesh.scale = {scale:g}), "
+        raise FieldError(
+            "mesh.scale", f"{source} is {radius:.3g} mm in bounding radius (mesh.scale = {scale:g}), "
             f"above the {MAX_RADIUS_MM:g} mm (1 km) maximum (float32 positions lose millimetre "
             "precision); set mesh.scale to the millimetres per file unit (0.001 for a file in "
             "micrometres).")
@@ -744,12 +744,12 @@ def make_mesh(tm: trimesh.Trimesh, *, source: str, scale: float = 1.0,
     atlas_resolution = _check_atlas_resolution(atlas_resolution)
     field_ = "mesh" if source.startswith("builtin:") else "mesh.path"
     if len(tm.faces) > MAX_FACES:
-        raise ValueError(_faces_message(f"{field_}: {source} has", len(tm.faces),
-                                        "decimate it (e.g. Blender's Decimate modifier)"))
+        raise FieldError(field_, _faces_message(f"{source} has", len(tm.faces),
+                                                "decimate it (e.g. Blender's Decimate modifier)"))
     file_uv = _file_uvs(tm)
     if uv_mode == "xatlas" or (uv_mode == "auto" and file_uv is None):
         if len(tm.faces) > MAX_ATLAS_FACES:  # before the weld: uv_atlas would refuse it later
-            raise ValueError(_atlas_faces_message(len(tm.faces)))
+            raise FieldError("mesh.uv", _atlas_faces_message(len(tm.faces)))
     verts = np.asarray(tm.vertices, float) * scale + np.asarray(translate, float)
     faces = np.asarray(tm.faces, np.int64)
     if not np.all(np.isfinite(verts)):
@@ -787,7 +787,7 @@ def make_mesh(tm: trimesh.Trimesh, *, source: str, scale: float = 1.0,
         normals_src /= np.maximum(np.linalg.norm(normals_src, axis=1, keepdims=True), 1e-20)
 
     if uv_mode == "file" and file_uv is None:
-        raise ValueError(f"mesh.uv = 'file' but {source} has no per-vertex UVs.")
+        raise InputError(f"mesh.uv = 'file' but {source} has no per-vertex UVs.")
     tpm = None
     if uv_mode in ("file", "auto") and file_uv is not None:
         vmap = np.arange(len(verts))

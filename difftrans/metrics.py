@@ -41,7 +41,7 @@ import warnings
 
 import numpy as np
 
-from .errors import FieldError
+from .errors import FieldError, InputError
 from .imageio import srgb_encode
 
 __all__ = ["display", "exposure_from", "linear_srgb_to_lab", "delta_e2000", "delta_e2000_map",
@@ -460,8 +460,9 @@ def score_batch(tests: np.ndarray, refs: np.ndarray, mask: np.ndarray | None = N
     for i in range(n):
         try:
             per.append(score(T[i], R[i], masks[i], exps[i]))
-        except ValueError as ex:
-            raise ValueError(f"light {i}: {ex}") from ex
+        except ValueError as ex:  # an input problem stays one, a bug stays a plain ValueError
+            cls = InputError if isinstance(ex, InputError) else ValueError
+            raise cls(f"light {i}: {ex}") from ex
     mean = {k: float(np.mean([s[k] for s in per])) for k in SCORE_KEYS}
     return per, mean
 

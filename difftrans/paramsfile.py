@@ -7,11 +7,12 @@ fitted, boundary optics), ``units`` (lengths must be mm) and provenance (scene, 
 versions). :func:`params_document` writes it; :func:`load_params` / :func:`parse_params` read and
 validate it back into a (Model, params) pair.
 
-Every problem found on reading is a :class:`ValueError` whose message starts with the offending
-field (``params['wrap.wrap']: ...``), raised before anything is computed from the file, so an
-exporter can validate first and write nothing on error. Values are checked by each parameter's own
-constraint (:meth:`~difftrans.render.constraints.Constraint.check`) and shapes against the
-parameters the term declares (:class:`~difftrans.render.term.Param`), without calling ``init``.
+Every problem found on reading is a :class:`~difftrans.errors.FieldError` (a ValueError) whose
+message starts with the offending field (``params['wrap.wrap']: ...``), raised before anything
+is computed from the file, so an exporter can validate first and write nothing on error. Values
+are checked by each parameter's own constraint
+(:meth:`~difftrans.render.constraints.Constraint.check`) and shapes against the parameters the
+term declares (:class:`~difftrans.render.term.Param`), without calling ``init``.
 
 Conventions: parameter arrays come back as float32 JAX arrays in the term's NamedTuple, exactly
 as ``model.init`` lays them out; lengths in mm, coefficients in mm⁻¹, variances in mm².
@@ -122,7 +123,7 @@ def load_params(path: str) -> LoadedParams:
     """Read and validate ``params.json``; rebuild the model and its parameter pytree.
 
     Raises:
-        ValueError: unreadable JSON, another format or version, a missing/extra field, a wrong
+        FieldError: unreadable JSON, another format or version, a missing/extra field, a wrong
             shape, a non-finite or out-of-range value, an unknown model or option; the message
             names the field.
     """
@@ -131,8 +132,11 @@ def load_params(path: str) -> LoadedParams:
             doc = json.load(f)
     except FileNotFoundError:
         raise FieldError("params", f"no such file {path!r}.") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FieldError("params", f"{path!r} is not readable JSON ({exc}).") from None
+    except (OSError, ValueError, RecursionError) as exc:
+        # ValueError: json.JSONDecodeError, UnicodeDecodeError (a binary file), an integer
+        # literal past Python's digit limit; RecursionError: nesting deeper than the parser's stack
+        raise FieldError("params", f"{path!r} is not readable JSON ({exc}); give the params.json "
+                         "that `difftrans fit` wrote.") from None
     return parse_params(doc, path=str(path))
 
 
@@ -200,8 +204,9 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
     try:
         model = make_model(name, **options)
     except (ValueError, TypeError) as exc:
-        msg = str(exc)
-        raise ValueError(msg if msg.startswith("model:") else f"options: {msg}") from None
+        if isinstance(exc, FieldError) and exc.field == "model":
+            raise exc from None
+        raise FieldError("options", str(exc)) from None
 
     expected_terms = [t.name for t in model.terms]
     extra = sorted(set(terms) - set(expected_terms))
@@ -210,17 +215,17 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
                          f"(it has {', '.join(expected_terms)}).")
     for t in model.terms:
         if t.name not in terms:
-            raise ValueError(f"terms.{t.name}: missing (model {name!r} has terms "
+            raise FieldError(f"terms.{t.name}", f"missing (model {name!r} has terms "
                              f"{', '.join(expected_terms)}).")
         got = terms[t.name]
         if not isinstance(got, dict):
-            raise ValueError(f"terms.{t.name}: expected an object of options, got {type(got).__name__}.")
+            raise FieldError(f"terms.{t.name}", f"expected an object of options, got {type(got).__name__}.")
         for k, v in t.options.items():
             want = list(v) if isinstance(v, tuple) else v
             if k not in got:
-                raise ValueError(f"terms.{t.name}.{k}: missing (the rebuilt model has {k} = {want!r}).")
+                raise FieldError(f"terms.{t.name}.{k}", f"missing (the rebuilt model has {k} = {want!r}).")
             if not _same(got[k], want):
-                raise ValueError(f"terms.{t.name}.{k}: {got[k]!r} does not match the model rebuilt "
+                raise FieldError(f"terms.{t.name}.{k}", f"{got[k]!r} does not match the model rebuilt "
                                  f"from 'options' ({want!r}); the document is inconsistent.")
 
     params = {}
@@ -231,7 +236,7 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
         for fname, spec in fields.items():
             key = f"{t.name}.{fname}"
             if key not in flat:
-                raise ValueError(f"params[{key!r}]: missing (term {t.name} needs fields "
+                raise FieldError(f"params[{key!r}]", f"missing (term {t.name} needs fields "
                                  f"{', '.join(fields)}).")
             seen.add(key)
             if _has_bool(flat[key]):
@@ -240,7 +245,7 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
             try:
                 arr = np.asarray(flat[key], dtype=np.float64)
             except (TypeError, ValueError):
-                raise ValueError(f"params[{key!r}]: expected a (nested) list of numbers.") from None
+                raise FieldError(f"params[{key!r}]", "expected a (nested) list of numbers.") from None
             with np.errstate(over="ignore"):
                 wide = np.isfinite(arr) & ~np.isfinite(arr.astype(np.float32))
             if wide.any():
@@ -250,15 +255,15 @@ def parse_params(doc: Any, path: str = "") -> LoadedParams:
             if arr.size == 0 and int(np.prod(want)) == 0:  # JSON keeps no shape of an empty array
                 arr = arr.reshape(want)
             if arr.shape != want:
-                raise ValueError(f"params[{key!r}]: expected shape {list(want)}, got {list(arr.shape)}.")
+                raise FieldError(f"params[{key!r}]", f"expected shape {list(want)}, got {list(arr.shape)}.")
             problem = spec.constraint.check(arr)
             if problem:
-                raise ValueError(f"params[{key!r}]: {problem}")
+                raise FieldError(f"params[{key!r}]", problem)
             values[fname] = jnp.asarray(arr, jnp.float32)
         params[t.name] = type(t.params)(**values)
     unknown = sorted(set(flat) - seen)
     if unknown:
-        raise ValueError(f"params[{unknown[0]!r}]: not a field of model {name!r} "
+        raise FieldError(f"params[{unknown[0]!r}]", f"not a field of model {name!r} "
                          f"(expected {', '.join(sorted(seen))}).")
     return LoadedParams(doc=doc, model=model, params=params, eta=float(eta),
                         specular=btype == "rough_dielectric", roughness=float(rough), path=path,

@@ -35,6 +35,7 @@ import numpy as np
 
 from . import materials as _materials
 from . import meshes as _meshes
+from .errors import InputError
 
 __all__ = [
     "SceneError", "Light", "Camera", "Boundary", "Solid", "Backdrop", "Scene",
@@ -45,7 +46,7 @@ __all__ = [
 SCENE_FORMAT = 1
 
 
-class SceneError(ValueError):
+class SceneError(InputError):
     """A scene file is invalid; the message names the field and the fix."""
 
 
@@ -367,7 +368,7 @@ class Scene:
         for lt in self.lights:
             if lt.name == name:
                 return lt
-        raise KeyError(f"no light named {name!r}; lights: {[lt.name for lt in self.lights]}")
+        raise InputError(f"no light named {name!r}; lights: {[lt.name for lt in self.lights]}")
 
     def geometry_dict(self) -> dict:
         """Everything except the lights and split that changes an image or a pass."""
@@ -577,8 +578,6 @@ def _parse_material(t: dict) -> _materials.Material:
                 name or "custom",
                 sigma_a=np.asarray(sa) * density, sigma_s_prime=np.asarray(ss) * density,
                 eta=1.3 if eta is None else eta, g=g)
-    except KeyError as exc:
-        raise SceneError(str(exc.args[0])) from None
     except ValueError as exc:
         if isinstance(exc, SceneError):
             raise
@@ -980,6 +979,16 @@ def load_scene(scene: str, *, resolution: tuple[int, int] | None = None) -> Scen
             spec = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"scene: {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:  # tomllib decodes the bytes first: a binary file
+        raise SceneError(f"scene: {path} is not a TOML text file (byte {exc.object[exc.start]:#04x} "
+                         f"at offset {exc.start} is not UTF-8); give a scene .toml file (see "
+                         "`difftrans scenes` for the presets).") from None
+    except RecursionError:
+        raise SceneError(f"scene: {path} nests its tables or arrays too deeply to parse; give a "
+                         "scene .toml file (see `difftrans scenes` for the presets).") from None
+    except OSError as exc:
+        raise SceneError(f"scene: cannot read {path!r} ({exc.strerror or exc}); check the path "
+                         "and its permissions.") from None
     sc = scene_from_dict(spec, base_dir=os.path.dirname(os.path.abspath(path)), name=name)
     if resolution is not None:
         sc = sc.with_resolution(*resolution)

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
+from difftrans.errors import FieldError
 from difftrans.materials import JENSEN_PRESETS, Material, preset, preset_names
 
 # A handful of entries, typed from pbrt-v3 src/core/medium.cpp (mm⁻¹): σs′ RGB, σa RGB; η from
@@ -159,8 +160,9 @@ def test_diffuse_albedo_is_the_integral_of_the_dipole_profile(name):
 
 
 def test_unknown_preset_names_the_field_and_choices():
-    with pytest.raises(KeyError, match=r"material\.preset.*skin1"):
+    with pytest.raises(FieldError, match=r"^material\.preset: .*skin1") as exc:
         preset("skin3")
+    assert exc.value.field == "material.preset"
 
 
 def test_diffuse_albedo_limits_and_monotonicity():

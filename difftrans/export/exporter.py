@@ -54,7 +54,7 @@ def shader_filename(model_name: str, dialect: str) -> str:
 def _plan(lp: LoadedParams, fmt: str, scene=None) -> dict[str, Callable[[str], None]]:
     """file name -> writer(folder); every content computed here, before anything is written."""
     if scene is not None and fmt != "gltf":
-        raise ValueError(f"--scene: only the gltf format reads a scene, not {fmt!r}.")
+        raise FieldError("--scene", f"only the gltf format reads a scene, not {fmt!r}.")
     if fmt == "gltf":
         files = gltf_files(lp, check_scene(lp, scene))
 
@@ -82,7 +82,7 @@ def _plan(lp: LoadedParams, fmt: str, scene=None) -> dict[str, Callable[[str], N
         luts = model_luts(lp)
         for lut in luts:
             if not lut.data.size or not (lut.data >= 0).all():
-                raise ValueError(f"params[{lut.param!r}]: a table must be non-negative to store as PNG16.")
+                raise FieldError(f"params[{lut.param!r}]", "a table must be non-negative to store as PNG16.")
         return {"textures": lambda folder: write_textures(lp, luts, folder)}
     if fmt == "json":
         doc = engine_mapping(lp)

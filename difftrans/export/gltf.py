@@ -44,6 +44,7 @@ import json
 import numpy as np
 
 from .. import __version__
+from ..errors import FieldError
 from ..paramsfile import LoadedParams
 from ..render.profiles import mm_to_m, rounded
 from ..scene import Scene, SceneError, load_scene
@@ -66,12 +67,12 @@ def check_scene(lp: LoadedParams, scene) -> Scene:
     """The scene to export, checked against the params' ``scene_hash``.
 
     Raises:
-        ValueError: starting with ``--scene``: none given, unloadable, or not the fitted scene.
+        FieldError: ``--scene``: none given, unloadable, or not the fitted scene.
     """
     fitted, want = lp.doc.get("scene") or "", lp.doc.get("scene_hash") or ""
     hint = f"--scene {fitted}" if fitted else "--scene PRESET|scene.toml"
     if scene is None or (isinstance(scene, str) and not scene.strip()):
-        raise ValueError(f"--scene: the gltf format writes the scene's mesh; give the scene the "
+        raise FieldError("--scene", "the gltf format writes the scene's mesh; give the scene the "
                          f"parameters were fitted on ({hint}).")
     if isinstance(scene, Scene):
         sc = scene
@@ -79,12 +80,12 @@ def check_scene(lp: LoadedParams, scene) -> Scene:
         try:
             sc = load_scene(str(scene))
         except SceneError as exc:
-            raise ValueError(f"--scene: {exc}") from None
+            raise FieldError("--scene", str(exc)) from None
     if not want:
-        raise ValueError("--scene: the params file records no scene_hash, so its scene cannot be "
+        raise FieldError("--scene", "the params file records no scene_hash, so its scene cannot be "
                          "checked; export from a params.json that `difftrans fit` wrote.")
     if sc.hash() != want:
-        raise ValueError(f"--scene: {scene if isinstance(scene, str) else sc.name!r} (scene "
+        raise FieldError("--scene", f"{scene if isinstance(scene, str) else sc.name!r} (scene "
                          f"{sc.name!r}, hash {sc.hash()}) is not the scene these parameters were "
                          f"fitted on ({fitted!r}, hash {want}); give that scene ({hint}; a fit run "
                          "with --res hashes its image size too: use a .toml with that "

@@ -141,7 +141,7 @@ def read_png16(path: str) -> np.ndarray:
     colour PNGs as 8 bits).
 
     Raises:
-        ValueError: not a PNG, not 16-bit, interlaced, or corrupt.
+        FieldError: not a PNG, not 16-bit, interlaced, truncated or corrupt.
     """
     with open(path, "rb") as f:
         blob = f.read()
@@ -149,6 +149,9 @@ def read_png16(path: str) -> np.ndarray:
         raise FieldError("png", f"{path!r} is not a PNG file.")
     pos, idat, hdr = 8, [], None
     while pos < len(blob):
+        if pos + 12 > len(blob) or pos + 12 + struct.unpack(">I", blob[pos:pos + 4])[0] > len(blob):
+            raise FieldError("png", f"{path!r} is truncated (a chunk at byte {pos} runs past the "
+                             f"end of the file's {len(blob):,} bytes); export the textures again.")
         (n,) = struct.unpack(">I", blob[pos:pos + 4])
         tag = blob[pos + 4:pos + 8]
         data = blob[pos + 8:pos + 8 + n]
@@ -168,7 +171,14 @@ def read_png16(path: str) -> np.ndarray:
         raise FieldError("png", f"{path!r}: expected a non-interlaced 16-bit grey/RGB/RGBA PNG "
                          f"(depth {depth}, colour type {ctype}, interlace {interlace}).")
     c = {0: 1, 2: 3, 6: 4}[ctype]
-    raw = zlib.decompress(b"".join(idat))
+    try:
+        raw = zlib.decompress(b"".join(idat))
+    except zlib.error as exc:
+        raise FieldError("png", f"{path!r}: its image data does not decompress ({exc}); export "
+                         "the textures again.") from None
+    if len(raw) != h * (1 + w * c * 2):
+        raise FieldError("png", f"{path!r}: its image data holds {len(raw):,} bytes, not the "
+                         f"{h * (1 + w * c * 2):,} of a {w}x{h} image; export the textures again.")
     rows = _unfilter(raw, h, w * c * 2, c * 2)
     return rows.view(">u2").reshape(h, w, c).astype(np.uint16)
 
@@ -184,6 +194,39 @@ def read_texture(folder: str, entry: dict, source: str = "png") -> np.ndarray:
     raise FieldError("source", f"use 'png' or 'exr', got {source!r}.")
 
 
+_MANIFEST_KEYS = ("constants", "textures", "params_format", "model", "options", "terms", "eta",
+                  "boundary", "units")
+_ENTRY_KEYS = ("name", "param", "source", "width", "height", "v")
+
+
+def _check_manifest(man, path: str, source: str) -> None:
+    """The fields :func:`reimport` reads are there, with the right kinds (else a FieldError
+    naming textures.json and what is missing, before any texture is read)."""
+    if not isinstance(man, dict):
+        raise FieldError("textures.json", f"expected a JSON object, got {type(man).__name__}.")
+    if man.get("format") != TEXTURES_FORMAT or man.get("version") != TEXTURES_VERSION:
+        raise FieldError("textures.json", f"expected {TEXTURES_FORMAT} v{TEXTURES_VERSION}, got "
+                         f"{man.get('format')!r} v{man.get('version')!r}.")
+    fix = "export the textures again"
+    missing = [k for k in _MANIFEST_KEYS if k not in man]
+    if missing:
+        raise FieldError("textures.json", f"{path!r} has no {', '.join(missing)}; {fix}.")
+    pf = man["params_format"]
+    if not (isinstance(pf, dict) and "format" in pf and "version" in pf):
+        raise FieldError("textures.json", f"params_format: expected {{format, version}}, got "
+                         f"{pf!r}; {fix}.")
+    if not isinstance(man["constants"], dict):
+        raise FieldError("textures.json", f"constants: expected an object; {fix}.")
+    if not isinstance(man["textures"], list):
+        raise FieldError("textures.json", f"textures: expected a list; {fix}.")
+    file_keys = {"png": ("png", "scale"), "exr": ("exr",)}.get(source, ())
+    for i, e in enumerate(man["textures"]):
+        gone = ([k for k in _ENTRY_KEYS + file_keys if k not in e] if isinstance(e, dict)
+                else ["(not an object)"])
+        if gone:
+            raise FieldError("textures.json", f"textures[{i}] has no {', '.join(gone)}; {fix}.")
+
+
 def reimport(folder: str, source: str = "png"):
     """Rebuild the JAX model, parameters and precomputed tables from an exported textures folder.
 
@@ -193,7 +236,8 @@ def reimport(folder: str, source: str = "png"):
         ``aux = model.prepare(params, buffers) | tables`` and ``model(params, buffers, light, aux)``.
 
     Raises:
-        ValueError: not a textures manifest, or a table of the wrong size.
+        FieldError: not a textures manifest (unreadable JSON, another format, a missing field),
+            a corrupt PNG, or a table of the wrong size.
     """
     import json
 
@@ -201,11 +245,14 @@ def reimport(folder: str, source: str = "png"):
 
     from ..paramsfile import parse_params
 
-    with open(os.path.join(folder, "textures.json")) as f:
-        man = json.load(f)
-    if man.get("format") != TEXTURES_FORMAT or man.get("version") != TEXTURES_VERSION:
-        raise FieldError("textures.json", f"expected {TEXTURES_FORMAT} v{TEXTURES_VERSION}, got "
-                         f"{man.get('format')!r} v{man.get('version')!r}.")
+    path = os.path.join(folder, "textures.json")
+    try:
+        with open(path, encoding="utf-8") as f:
+            man = json.load(f)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, UnicodeDecodeError (binary)
+        raise FieldError("textures.json", f"{path!r} is not readable JSON ({exc}); give a folder "
+                         "that `difftrans export --format textures` wrote.") from None
+    _check_manifest(man, path, source)
     flat = dict(man["constants"])
     computed = {}
     for e in man["textures"]:
@@ -224,5 +271,5 @@ def reimport(folder: str, source: str = "png"):
     doc = {"format": man["params_format"]["format"], "version": man["params_format"]["version"],
            "model": man["model"], "options": man["options"], "terms": man["terms"], "params": flat,
            "eta": man["eta"], "boundary": man["boundary"], "units": man["units"]}
-    lp = parse_params(doc, path=os.path.join(folder, "textures.json"))
+    lp = parse_params(doc, path=path)
     return lp.model, lp.params, computed

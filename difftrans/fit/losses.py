@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from ..render.constraints import MonotoneDecreasing, MonotoneIncreasing
 from ..render.numerics import safe_sqrt
 
@@ -115,7 +115,7 @@ def exposure_of(targets: np.ndarray, weight: np.ndarray) -> float:
     vals = np.asarray(targets)[:, m].max(axis=-1)
     p = float(np.percentile(vals, 99))
     if not np.isfinite(p) or p <= 0:
-        raise ValueError("ground truth: the training images are black on the object; check the "
+        raise InputError("ground truth: the training images are black on the object; check the "
                          "lights (intensity, position) and the material.")
     return 1.0 / p
 

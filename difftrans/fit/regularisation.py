@@ -47,7 +47,7 @@ import jax
 import numpy as np
 
 from .. import metrics
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from ..render.model import Model, prior_from_scene
 from .solve import jacobian_key, loss_at, run_fit
 
@@ -79,7 +79,7 @@ def default_grid(model: Model, factors=GRID_FACTORS) -> list[dict[str, float]]:
     """
     base = weight_options(model)
     if not base:
-        raise ValueError(f"model {model.name}: no term has a penalty weight (a smooth_* option > 0) "
+        raise InputError(f"model {model.name}: no term has a penalty weight (a smooth_* option > 0) "
                          "to choose; give a grid.")
     return [{k: float(f) * v for k, v in base.items()} for f in factors]
 
@@ -112,10 +112,10 @@ def inner_folds(lights, folds="loo") -> tuple[tuple[tuple[str, ...], tuple[str, 
         train, val = (tuple(x) for x in pair)
         outside = (set(train) | set(val)) - set(lights)
         if outside:
-            raise ValueError(f"folds[{i}]: lights {sorted(outside)} are not among the lights the choice "
+            raise FieldError(f"folds[{i}]", f"lights {sorted(outside)} are not among the lights the choice "
                              f"may use {list(lights)} (a scored light must never choose the weights).")
         if not train or not val or set(train) & set(val):
-            raise ValueError(f"folds[{i}]: needs non-empty, disjoint training and validation lights, "
+            raise FieldError(f"folds[{i}]", "needs non-empty, disjoint training and validation lights, "
                              f"got {list(train)} / {list(val)}.")
         out.append((train, val))
     if not out:
@@ -218,13 +218,13 @@ def choose_weights(model: Model, data, cfg, *, lights=None, folds="loo", grid=No
     allowed = {k for t in model.terms for k in t.options if k.startswith(_PREFIX)}
     for i, g in enumerate(grid):
         if tuple(g) != keys:
-            raise ValueError(f"grid[{i}]: every point must set the same options {list(keys)}, got {list(g)}.")
+            raise FieldError(f"grid[{i}]", f"every point must set the same options {list(keys)}, got {list(g)}.")
         bad = set(g) - allowed
         if bad:
-            raise ValueError(f"grid[{i}]: {sorted(bad)} are not penalty weights of model {model.name} "
+            raise FieldError(f"grid[{i}]", f"{sorted(bad)} are not penalty weights of model {model.name} "
                              f"(its smooth_* options: {sorted(allowed)}).")
         if any(not np.isfinite(v) or v < 0 for v in g.values()):
-            raise ValueError(f"grid[{i}]: weights must be finite and >= 0, got {g}.")
+            raise FieldError(f"grid[{i}]", f"weights must be finite and >= 0, got {g}.")
 
     prior = getattr(data, "prior", None) or prior_from_scene(data.scene)
     model0 = _unpenalised(model, keys)

@@ -87,8 +87,8 @@ def check_passes(passes) -> frozenset:
 
 def _check_watertight(scene: Scene, passes: frozenset):
     if passes & THICKNESS_PASSES and not scene.mesh.watertight and not scene.allow_open:
-        raise ValueError(
-            f"mesh: {scene.mesh.source} is not watertight, so thickness passes "
+        raise FieldError(
+            "mesh", f"{scene.mesh.source} is not watertight, so thickness passes "
             f"({', '.join(sorted(passes & THICKNESS_PASSES))}) would be meaningless. Repair the mesh, "
             "or set mesh.allow_open = true to get them with an explicit validity mask "
             "(view_thickness.valid = 0 where entries and exits do not pair up).")

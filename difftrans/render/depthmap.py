@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from . import shadowmap
 from .constraints import MonotoneDecreasing, Positive
 from .diffuse import BIAS_OPTION
@@ -137,7 +137,7 @@ def transmission_term(profile: str = "ramp", ramp_size: int = 8, t_max: float | 
             (true in-medium length).
     """
     if profile not in TRANSMISSION_PROFILES:
-        raise ValueError(f"transmission profile: use one of {TRANSMISSION_PROFILES}, got {profile!r}.")
+        raise InputError(f"transmission profile: use one of {TRANSMISSION_PROFILES}, got {profile!r}.")
     if thickness not in THICKNESS_SOURCES:
         raise FieldError("thickness", f"use one of {THICKNESS_SOURCES}, got {thickness!r}.")
     if filtering not in ("bilinear", "nearest"):

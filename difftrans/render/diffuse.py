@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from .constraints import MonotoneIncreasing, Unit
 from .model import SHADOW_BIAS, Prior, front_visibility, screen_visibility
 from .profiles import ENGINES, engine_block, error, field, gltf_block, opaque_blocks, wrap_fit
@@ -88,7 +88,7 @@ def wrap_term(variant: str = "wrap", ramp_size: int = 16, shadows: bool = True,
               bias: float = SHADOW_BIAS, name: str = "wrap") -> Term:
     """Wrap lighting with a per-channel wrap (``wrap``/``energy``) or a baked RGB ramp (``baked``)."""
     if variant not in WRAP_VARIANTS:
-        raise ValueError(f"wrap variant: use one of {WRAP_VARIANTS}, got {variant!r}.")
+        raise InputError(f"wrap variant: use one of {WRAP_VARIANTS}, got {variant!r}.")
     if variant == "baked" and ramp_size < 2:
         raise FieldError("ramp_size", f"a baked wrap ramp needs >= 2 texels, got {ramp_size}.")
     passes = frozenset({"shadow_map"} if shadows else set())

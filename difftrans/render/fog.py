@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from .constraints import MonotoneDecreasing, MonotoneIncreasing, Positive
 from .lights import incident
 from .model import Prior
@@ -83,7 +83,7 @@ def fog_term(form: str = "physical", ramp_size: int = 8, t_max: float | None = N
              name: str = "fog") -> Term:
     """The volume-fog term (it draws the whole image, backdrop included)."""
     if form not in FOG_FORMS:
-        raise ValueError(f"fog form: use one of {FOG_FORMS}, got {form!r}.")
+        raise InputError(f"fog form: use one of {FOG_FORMS}, got {form!r}.")
     if form != "physical" and ramp_size < 1:
         raise FieldError("ramp_size", f"need >= 1 texel, got {ramp_size}.")
     t_max = float(t_max if t_max is not None else FOG_T_MAX_DEFAULT)

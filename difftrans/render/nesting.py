@@ -21,13 +21,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from ..errors import InputError
 from .model import Model, Prior
 from .term import Term
 
 __all__ = ["NestError", "nest_params", "nest_plan", "nesting_notes", "is_exact"]
 
 
-class NestError(ValueError):
+class NestError(InputError):
     """The child model cannot represent its parent's image (the message says which term)."""
 
 

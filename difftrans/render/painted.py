@@ -71,6 +71,7 @@ from .depthmap import (
     transmission_term,
 )
 from .model import SHADOW_BIAS, Prior
+from .nesting import NestError
 from .numerics import dot
 from .profiles import ENGINES, rounded
 from .sampling import bilinear, uv_to_texel
@@ -299,7 +300,7 @@ def _from_transmission(term: Term, parent: Term, p):
     if po["thickness"] != "map":
         diff.append("thickness")
     if diff:
-        raise ValueError(f"{term.name}: takes over a depth-map transmission term only with the same "
+        raise NestError(f"{term.name}: takes over a depth-map transmission term only with the same "
                          f"{', '.join(diff)} (parent {[po[k] for k in diff]}, this term "
                          f"{[o.get(k, 'map') for k in diff]}); build the parent with this term's "
                          "options.")

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from .constraints import Positive, Simplex
 from .diffuse import ALBEDO, BIAS_OPTION, albedo_guess, shadows_option
 from .kernels import burley_line_profile, gaussians_line_profile
@@ -110,7 +110,7 @@ def preintegrated_term(lut: str = "profile", kernel: str = "burley", n_gauss: in
     if lut not in LUT_KINDS:
         raise FieldError("lut", f"use one of {LUT_KINDS}, got {lut!r}.")
     if kernel not in ("burley", "gaussians"):
-        raise ValueError(f"preintegrated kernel: use 'burley' or 'gaussians', got {kernel!r}.")
+        raise InputError(f"preintegrated kernel: use 'burley' or 'gaussians', got {kernel!r}.")
     axes = (Axis("n_dot_l", "cosine", -1.0, 1.0), Axis("curvature", "1/mm", 0.0, float(kappa_max)))
     if lut == "grid":
         cons = GridLUT(Param((grid[0], grid[1], 3), Positive(), "unitless", _TABLE_VALUE, axes))

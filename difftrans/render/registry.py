@@ -24,7 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from . import (
     depthmap,
     diffuse,
@@ -65,7 +65,7 @@ KINDS: dict[str, TermKind] = {k.name: k for k in (
 def kind(name: str) -> TermKind:
     """The kind ``name``; ``ValueError`` for an unknown one (never a silent default)."""
     if name not in KINDS:
-        raise ValueError(f"term kind: unknown kind {name!r}; known: {', '.join(sorted(KINDS))}.")
+        raise InputError(f"term kind: unknown kind {name!r}; known: {', '.join(sorted(KINDS))}.")
     return KINDS[name]
 
 
@@ -163,7 +163,7 @@ class ModelSpec:
         known = self.options()
         unknown = set(given) - set(known)
         if unknown:
-            raise ValueError(f"model {self.name}: unknown option(s) {', '.join(sorted(unknown))}; "
+            raise InputError(f"model {self.name}: unknown option(s) {', '.join(sorted(unknown))}; "
                              f"allowed: {', '.join(sorted(known))}.")
         out = {k: known[k].parse(v) for k, v in given.items()}
         chosen = {o.name: out.get(o.name, o.default) for o in self.choices}
@@ -364,7 +364,7 @@ def option_strings(items) -> dict:
     out = {}
     for item in items or []:
         if "=" not in item:
-            raise ValueError(f"expected key=value, got {item!r}.")
+            raise InputError(f"expected key=value, got {item!r}.")
         k, v = item.split("=", 1)
         try:
             out[k.strip()] = json.loads(v)

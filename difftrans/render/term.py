@@ -47,7 +47,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from .constraints import Constraint
 
 __all__ = ["Option", "Axis", "Param", "GLPost", "GLNeeds", "Nesting", "Term", "TermKind", "freeze"]
@@ -402,7 +402,7 @@ class TermKind:
         known = {o.name for o in self.options}
         unknown = set(given) - known
         if unknown:
-            raise ValueError(f"term {self.name}: unknown option(s) {', '.join(sorted(unknown))}; "
+            raise InputError(f"term {self.name}: unknown option(s) {', '.join(sorted(unknown))}; "
                              f"allowed: {', '.join(sorted(known))}.")
         out = {}
         for o in self.options:

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from . import kernels, shadowmap
 from .constraints import Positive, Simplex, Unit
 from .diffuse import ALBEDO, BIAS_OPTION, albedo_guess, shadows_option
@@ -205,7 +205,7 @@ def tsd_term(kernel: str = "gauss", n_gauss: int = 2, mix: bool = True, stretch:
              levels: int = 3, name: str = "tsd") -> Term:
     """The texture-space diffusion term (see the module docstring for the options)."""
     if kernel not in KERNELS:
-        raise ValueError(f"tsd kernel: use one of {KERNELS}, got {kernel!r}.")
+        raise InputError(f"tsd kernel: use one of {KERNELS}, got {kernel!r}.")
     if edge not in EDGES:
         raise FieldError("edge", f"use one of {EDGES}, got {edge!r}.")
     if kernel == "gaussians" and n_gauss < 1:

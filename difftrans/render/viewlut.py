@@ -78,7 +78,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from . import shadowmap
 from .buffers import Buffers, LightInput, LightMap, Screen
 from .constraints import MonotoneIncreasing, Positive
@@ -380,7 +380,7 @@ def lut_from_model(model, params: dict, term: Term | None = None, *, radius: flo
         raise FieldError("term", f"lut_from_model fills a vlut term, got a {term.kind!r} term.")
     extra = model.passes - POINT_PASSES
     if extra or model.over_backdrop:
-        raise ValueError(f"model {model.name}: lut_from_model evaluates a lighting function at single "
+        raise InputError(f"model {model.name}: lut_from_model evaluates a lighting function at single "
                          f"surface points; passes {sorted(extra) or ['backdrop']} need a whole "
                          "surface or volume (use a wrap, depthmap or preintegrated model).")
     o = term.options

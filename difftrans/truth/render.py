@@ -724,15 +724,16 @@ _SAFE_STEM = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 
 
 def safe_file_stem(name: str, field_name: str) -> str:
-    """``name`` if it is safe as a file name stem inside an output folder, else ValueError.
+    """``name`` if it is safe as a file name stem inside an output folder, else a FieldError
+    naming ``field_name``.
 
     Safe: 1–100 characters from letters, digits, ``_``, ``-`` and ``.``, starting with a letter or
     digit, no ``..`` (so no path separators, no hidden files, nothing that leaves the folder).
     """
     if not isinstance(name, str) or not _SAFE_STEM.match(name) or ".." in name:
         suggestion = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name)).replace("..", "_").strip("._-")
-        raise ValueError(
-            f"{field_name}: {name!r} cannot be used as a file name; use 1-100 letters, digits, "
+        raise FieldError(
+            field_name, f"{name!r} cannot be used as a file name; use 1-100 letters, digits, "
             f"'_', '-' or '.', starting with a letter or digit and without '..'"
             + (f", e.g. {suggestion[:100]!r}." if suggestion else "."))
     return name
@@ -770,7 +771,7 @@ def save_truth(scene: Scene, truth: Truth, out: str) -> dict:
         low = name.lower()
         if low in seen or low in ("manifest", "preview"):
             other = f"lights[{seen[low]}].name" if low in seen else "an output file"
-            raise ValueError(f"lights[{i}].name: {name!r} clashes with {other} (file names are "
+            raise FieldError(f"lights[{i}].name", f"{name!r} clashes with {other} (file names are "
                              "compared ignoring case); give every light a distinct name.")
         seen[low] = i
     os.makedirs(out, exist_ok=True)

@@ -26,7 +26,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..errors import FieldError
+from ..errors import FieldError, InputError
 from ..scene import Scene
 
 __all__ = ["INTEGRATOR_TYPE", "PASS_SPP", "PASS_SAMPLES", "PASS_SPP_MIN", "PASS_SPP_MAX",
@@ -71,7 +71,7 @@ TAIL_REFUSE = 0.5
 _Q_CAP = 0.95  # Mitsuba's cap on the RR survival probability
 
 
-class MediumError(ValueError):
+class MediumError(InputError):
     """A medium the ground-truth renderer cannot render correctly (the message names the field,
     the limit and the fix)."""
 

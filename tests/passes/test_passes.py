@@ -10,6 +10,7 @@ import trimesh
 from PIL import Image
 
 from difftrans import cli, imageio
+from difftrans.errors import InputError
 from difftrans.passes import (
     PassOptions,
     build_buffers,
@@ -108,7 +109,7 @@ def test_unknown_pass_and_empty_lights():
         build_buffers(sc, {"thickness"}, OPTS)
     with pytest.raises(ValueError, match="at least one light"):
         build_light_inputs(sc, [], {"depth_map"}, OPTS)
-    with pytest.raises(KeyError, match="nobody"):
+    with pytest.raises(InputError, match="nobody"):
         build_light_inputs(sc, ["nobody"], {"depth_map"}, OPTS)
 
 

@@ -12,6 +12,7 @@ import pytest
 from difftrans import cache as cache_mod
 from difftrans import imageio
 from difftrans.cache import ArrayCache, ImageCache, cache_root, make_key
+from difftrans.errors import InputError
 from difftrans.materials import preset
 from difftrans.scene import SceneError, scene_from_dict
 from difftrans.truth import render as truth_render
@@ -186,7 +187,7 @@ def test_bad_scene_writes_nothing(fresh_cache):
     # bad render requests fail before anything is rendered or cached
     with pytest.raises(ValueError):
         render_truth(sc, spp=0)
-    with pytest.raises(KeyError):
+    with pytest.raises(InputError, match="nobody"):
         render_truth(sc, ["nobody"], spp=4)
     with pytest.raises(ValueError):
         render_light(sc, sc.lights[0], 4, layer="bogus")

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from difftrans import cache as cache_mod
+from difftrans.errors import EnvironmentProblem
 from difftrans.scene import load_scene, preset_scenes, scene_from_dict
 from difftrans.truth import (
     MediumError,
@@ -120,11 +121,11 @@ def test_cache_root_that_is_a_file_is_a_clear_error(tmp_path, monkeypatch):
     f.write_text("not a folder")
     for value in (str(f), str(f / "sub"), "/proc/difftrans-cache"):
         monkeypatch.setenv("DIFFTRANS_CACHE", value)
-        with pytest.raises(ValueError, match="DIFFTRANS_CACHE") as exc:
+        with pytest.raises(EnvironmentProblem, match="DIFFTRANS_CACHE") as exc:
             cache_mod.cache_root()
         assert "set DIFFTRANS_CACHE to a folder you can write" in str(exc.value)
         assert not isinstance(exc.value, OSError)
-        with pytest.raises(ValueError, match="DIFFTRANS_CACHE"):
+        with pytest.raises(EnvironmentProblem, match="DIFFTRANS_CACHE"):
             render_truth(_sphere(), spp=1)
     assert f.read_text() == "not a folder"
 
@@ -136,7 +137,7 @@ def test_cache_root_without_write_permission_is_a_clear_error(tmp_path, monkeypa
     ro.chmod(0o500)
     try:
         monkeypatch.setenv("DIFFTRANS_CACHE", str(ro))
-        with pytest.raises(ValueError, match="DIFFTRANS_CACHE"):
+        with pytest.raises(EnvironmentProblem, match="DIFFTRANS_CACHE"):
             cache_mod.cache_root()
     finally:
         ro.chmod(0o700)

@@ -11,6 +11,7 @@ import pytest
 from PIL import Image
 
 from difftrans import cli, imageio
+from difftrans.errors import InputError
 from difftrans.scene import load_scene, preset_scenes, scene_from_dict
 from difftrans.truth import render_environment, render_light, render_truth, save_truth
 from difftrans.truth.render import render_scene_image
@@ -140,7 +141,7 @@ def test_bad_spp_and_light_names():
     for spp in (0, -4, 2.5, True):
         with pytest.raises(ValueError, match="spp"):
             render_truth(sc, spp=spp)
-    with pytest.raises(KeyError, match="nobody"):
+    with pytest.raises(InputError, match="nobody"):
         render_truth(sc, ["nobody"], spp=4)
 
 
