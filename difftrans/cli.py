@@ -7,14 +7,23 @@ fitting, so a mistake costs seconds, not the job. Output folders follow
 difftrans did not write is refused unless ``--overwrite``; a rerun removes only the files its
 previous run recorded.
 
-Exit codes: 0 done; 2 an input or environment problem, reported as one line
-``error: <field>: <what is wrong and the fix>``; 3 a fit that diverged (its outputs hold the best
-iterate); 1 an unexpected error (a bug): one line with the path of a log file holding the
-traceback (under ``$DIFFTRANS_CACHE/logs``, or the temporary folder).
+Exit codes, by cause (:mod:`difftrans.errors`):
+
+- 0 done;
+- 2 bad input (an :class:`~difftrans.errors.InputError`, a usage error, an OSError about a path
+  the user gave), one line ``error: <field>: <what is wrong and the fix>``;
+- 3 a fit that diverged (its outputs hold the best iterate);
+- 4 an environment problem (an :class:`~difftrans.errors.EnvironmentProblem`: a scheduler nothing
+  answers at, a full disk, no GL driver, an unusable DIFFTRANS_CACHE or DIFFTRANS_VARIANT, memory),
+  one line ``error: <what>: <detail>``;
+- 1 anything else, a plain ValueError or KeyError included: a bug, one line with the path of a
+  log file holding the traceback (under ``$DIFFTRANS_CACHE/logs``, or the temporary folder);
+- 130 interrupted.
 """
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import sys
@@ -23,7 +32,7 @@ from typing import Annotated
 import typer
 
 from . import defaults
-from .errors import FieldError
+from .errors import EnvironmentProblem, FieldError, InputError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Fit real-time subsurface-scattering tricks to Mitsuba 3 ground truth.")
@@ -42,13 +51,10 @@ MAX_SEED = 2**32 - 1
 MAX_STEPS = 1_000_000
 MAX_RESTARTS = 100
 MAX_SUPERSAMPLE = 8
-#: light-space and UV map texels per side (the scene's atlas_resolution range)
-MAP_RES = (16, 8192)
-#: what the geometry passes may hold in memory, estimated before they are built
-MAX_PASS_BYTES = 8 << 30
-#: bytes per texel of a light's maps (depth, normal, shadow depth; float32), of a UV-map texel
-#: (mask, position, normal, chart, density) and of a camera sub-sample (the screen G-buffer)
-_LIGHT_TEXEL_BYTES, _UV_TEXEL_BYTES, _SAMPLE_BYTES = 20, 36, 80
+#: light-space map texels per side (the light-map builder's range, from 16)
+SHADOW_RES = (16, 8192)
+#: UV map texels per side (the UV rasteriser's range, from 16)
+UV_RES = (16, 4096)
 
 
 def _check_int(flag: str, value: int, lo: int, hi: int, what: str = "") -> int:
@@ -65,7 +71,7 @@ def _spp_or_auto(spp: str, auto_spp: int) -> tuple[bool, int]:
     try:
         return False, int(spp)
     except ValueError:
-        raise ValueError(f"--spp: expected a whole number of samples per pixel or 'auto', got {spp!r}.") from None
+        raise FieldError("--spp", f"expected a whole number of samples per pixel or 'auto', got {spp!r}.") from None
 
 
 def _check_models(model: list[str] | None) -> None:
@@ -74,7 +80,7 @@ def _check_models(model: list[str] | None) -> None:
 
     unknown = sorted(set(model or ()) - set(MODEL_NAMES))
     if unknown:
-        raise ValueError(f"--model: unknown {', '.join(map(repr, unknown))}; choose from "
+        raise FieldError("--model", f"unknown {', '.join(map(repr, unknown))}; choose from "
                          f"{', '.join(MODEL_NAMES)}.")
 
 
@@ -93,30 +99,34 @@ def _check_res(res) -> tuple[int, int] | None:
 
     w, h = (_check_int("--res", int(v), 1, MAX_RESOLUTION_SIDE, " pixels per side") for v in res)
     if w * h > MAX_PIXELS:
-        raise ValueError(f"--res: {w}x{h} is {w * h:,} pixels, above the {MAX_PIXELS:,} limit; use a "
+        raise FieldError("--res", f"{w}x{h} is {w * h:,} pixels, above the {MAX_PIXELS:,} limit; use a "
                          "smaller image.")
     return w, h
 
 
 def _check_maps(supersample: int, shadow_res: int, uv_res: int) -> None:
     _check_int("--supersample", supersample, 1, MAX_SUPERSAMPLE, " (k: k×k rays per pixel)")
-    _check_int("--shadow-res", shadow_res, *MAP_RES, " texels per side")
-    _check_int("--uv-res", uv_res, *MAP_RES, " texels per side")
+    _check_int("--shadow-res", shadow_res, *SHADOW_RES, " texels per side")
+    _check_int("--uv-res", uv_res, *UV_RES, " texels per side")
 
 
-def _check_pass_memory(sc, n_lights: int, supersample: int, shadow_res: int, uv_res: int) -> None:
-    """Refuse passes whose buffers alone would exceed :data:`MAX_PASS_BYTES` (an estimate)."""
-    w, h = sc.resolution
-    parts = {"--shadow-res": n_lights * shadow_res**2 * _LIGHT_TEXEL_BYTES,
-             "--uv-res": uv_res**2 * _UV_TEXEL_BYTES,
-             "--supersample": w * h * supersample**2 * _SAMPLE_BYTES}
-    total = sum(parts.values())
-    if total > MAX_PASS_BYTES:
-        flag = max(parts, key=parts.get)
-        raise ValueError(
-            f"{flag}: the passes would hold about {total / 2**30:.1f} GiB ({n_lights} light maps of "
-            f"{shadow_res}² texels, a {uv_res}² UV map, {w}x{h} px × {supersample}² rays), above the "
-            f"{MAX_PASS_BYTES >> 30} GiB limit; lower {flag}.")
+def _check_pass_memory(sc, n_lights: int, supersample: int, shadow_res: int, uv_res: int,
+                       model: str | None = "auto") -> None:
+    """Refuse map sizes whose estimated peak memory (:func:`difftrans.passes.memory.check_memory`,
+    calibrated on measured runs) exceeds the share of the machine's available memory; ``model``
+    None: the passes are only built (``gbuffer``)."""
+    from .passes.memory import check_memory
+
+    uv = "maps" if model is None else "model"
+    if model not in (None, "auto"):
+        from .render.registry import make_model
+
+        uv = "model" if "uv" in make_model(model).passes else "none"
+    try:
+        check_memory(sc.resolution, n_lights, supersample, shadow_res, uv_res, uv=uv)
+    except FieldError as exc:
+        raise _flagged(exc, {"shadow_resolution": "--shadow-res", "uv_resolution": "--uv-res",
+                             "resolution": "--res", "supersample": "--supersample"}) from None
 
 
 def _flagged(exc: ValueError, flags: dict[str, str]) -> ValueError:
@@ -139,8 +149,10 @@ def _environment(renders: bool = True) -> None:
     if renders:
         try:
             mitsuba()
+        except EnvironmentProblem:
+            raise
         except RuntimeError as exc:  # only raised for a DIFFTRANS_VARIANT that cannot be set
-            raise ValueError(str(exc)) from None
+            raise EnvironmentProblem("DIFFTRANS_VARIANT", str(exc)) from None
 
 
 def _scene(name: str, res):
@@ -158,7 +170,7 @@ def _check_model_kind(model: str, sc) -> None:
     want = spec(model).scene_kind
     if want != sc.kind:
         fits = [n for n, m in MODELS.items() if m.scene_kind == sc.kind]
-        raise ValueError(f"--model: {model!r} is a model for {want} scenes, but {sc.name!r} is "
+        raise FieldError("--model", f"{model!r} is a model for {want} scenes, but {sc.name!r} is "
                          f"{'an' if sc.kind[0] in 'aeiou' else 'a'} {sc.kind} scene; use one of "
                          f"{', '.join(fits)}, or auto.")
 
@@ -191,7 +203,7 @@ def render(scene: Annotated[str, typer.Argument(help="preset name or scene .toml
     adaptive, n_spp = _spp_or_auto(spp, max_spp)
     _check_spp("--max-spp" if adaptive else "--spp", n_spp)
     if not (math.isfinite(target) and target > 0):
-        raise ValueError(f"--target: the noise target is an RMS ΔE*ab > 0 (e.g. 1.0), got {target!r}.")
+        raise FieldError("--target", f"the noise target is an RMS ΔE*ab > 0 (e.g. 1.0), got {target!r}.")
     _check_seed("--seed", seed)
     res = _check_res(res)
     _environment()
@@ -231,7 +243,7 @@ def gbuffer(scene: Annotated[str, typer.Argument(help="preset name or scene .tom
     folder = OutputFolder(out, "gbuffer", overwrite=overwrite)
     sc = _scene(scene, res)
     chosen = list(sc.lights[:lights])
-    _check_pass_memory(sc, len(chosen), supersample, shadow_res, uv_res)
+    _check_pass_memory(sc, len(chosen), supersample, shadow_res, uv_res, model=None)
     # the writer names its own files: write them aside, then move them in (checked, recorded)
     with folder.staging() as stage:
         names = write_gbuffer_debug(sc, stage, PassOptions(supersample=supersample,
@@ -256,7 +268,8 @@ def study(out: OutOpt = "out/study",
           scene: Annotated[list[str] | None, typer.Option(help="the object scenes (repeat; the first gets every --material)")] = None,
           family: Annotated[list[str] | None, typer.Option(help="only these model families (repeat; registry names, e.g. lut)")] = None,
           every_family: Annotated[bool, typer.Option(help="fit every family on the other shapes too (default: the slowest three only on the sphere)")] = False,
-          report_only: Annotated[bool, typer.Option(help="run nothing: write the table, charts and RESULTS.md from the finished tasks")] = False):
+          report_only: Annotated[bool, typer.Option(help="run nothing: write the table, charts and RESULTS.md from the finished tasks")] = False,
+          overwrite: OverwriteOpt = False):
     """Run (or resume) the sweep; write results.csv/.parquet/.json, charts/ and RESULTS.md."""
     from dataclasses import replace
 
@@ -264,7 +277,7 @@ def study(out: OutOpt = "out/study",
     from .study import StudyConfig, run_study
 
     if quick and medium:
-        raise ValueError("--medium: choose one of --quick and --medium.")
+        raise FieldError("--medium", "choose one of --quick and --medium.")
     cfg = StudyConfig.quick_config() if quick else StudyConfig.medium_config() if medium else StudyConfig()
     if res:
         cfg = replace(cfg, res=_check_res(res))
@@ -286,11 +299,12 @@ def study(out: OutOpt = "out/study",
         cfg = replace(cfg, shape_families=None)
     flags = {"materials": "--material", "workers": "--workers", "only": "--only", "res": "--res",
              "score_spp": "--score-spp", "scheduler": "--scheduler", "only_cases": "--case",
-             "scenes": "--scene", "families": "--family"}
-    _environment()
+             "scenes": "--scene", "families": "--family", "out": "--out"}
     check_output_folder(out)
+    _environment()
     try:
-        info = run_study(out, cfg, workers=workers, scheduler=scheduler, only=only, report_only=report_only)
+        info = run_study(out, cfg, workers=workers, scheduler=scheduler, only=only,
+                         report_only=report_only, overwrite=overwrite)
     except ValueError as exc:
         raise _flagged(exc, flags) from None
     typer.echo(f"{info['tasks']} tasks ({info['done']} cached, {info['computed']} computed, "
@@ -305,7 +319,7 @@ def _parse_options(items: list[str] | None, model: str | None = None) -> dict:
     try:
         out = option_strings(items)
     except ValueError as exc:
-        raise ValueError(f"--option: {exc}") from None
+        raise FieldError("--option", f"{exc}") from None
     if model is not None and model != "auto":
         from .render.registry import parse_model_options, spec
 
@@ -313,9 +327,9 @@ def _parse_options(items: list[str] | None, model: str | None = None) -> dict:
         try:
             out = parse_model_options(model, out)
         except ValueError as exc:
-            raise ValueError(f"--option {exc}") from None
+            raise InputError(f"--option {exc}") from None
     elif model == "auto" and out:
-        raise ValueError("--option: --model auto chooses the options itself; drop --option or "
+        raise FieldError("--option", "--model auto chooses the options itself; drop --option or "
                          "name a model.")
     return out
 
@@ -441,8 +455,11 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
     folder = OutputFolder(out, "fit", overwrite=overwrite)
     sc = _scene(scene, res)
     _check_model_kind(model, sc)
-    _check_pass_memory(sc, len(sc.lights), supersample, shadow_res, uv_res)
+    _check_pass_memory(sc, len(sc.lights), supersample, shadow_res, uv_res, model)
     folder.check_names(fit_output_names(lt.name for lt in sc.lights))
+    if isinstance(cfg.folds, int) and cfg.folds > len(sc.lights) >= 2:
+        typer.echo(f"--folds: {cfg.folds} folds asked, but {sc.name!r} has {len(sc.lights)} lights: "
+                   f"{len(sc.lights)} folds (leave-one-out), the most it allows.", err=True)
     notes = {}
     if spp_auto:
         from dataclasses import replace
@@ -469,7 +486,7 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
         typer.secho(f"diverged: {f.result.reason}; the report holds the best iterate (step "
                     f"{f.result.best_step}). Lower --lr or use --optimizer lbfgs.",
                     fg=typer.colors.YELLOW, err=True)
-        raise typer.Exit(3)
+        raise typer.Exit(EXIT_DIVERGED)
 
 
 @app.command()
@@ -521,7 +538,7 @@ def export_cmd(params: Annotated[str, typer.Argument(help="params.json written b
     from .imageio import check_output_folder
 
     if fmt not in FORMATS:
-        raise ValueError(f"--format: use one of {', '.join(FORMATS)}, got {fmt!r}.")
+        raise FieldError("--format", f"use one of {', '.join(FORMATS)}, got {fmt!r}.")
     if not os.path.isfile(params):
         raise FieldError("params", f"{params!r} is not a file; give the params.json that "
                          "`difftrans fit` wrote.")
@@ -538,39 +555,39 @@ def bench(out: Annotated[str, typer.Option("--out", help="the result JSON")] = "
           from_json: Annotated[str | None, typer.Option("--from-json", help="only regenerate --md from this JSON")] = None,
           add_to: Annotated[str | None, typer.Option("--add-to", help="measure only --model (and --truth) with this result's configuration and add them to it")] = None,
           truth: Annotated[bool, typer.Option(help="--add-to: also measure the ground-truth table")] = False,
-          truth_res: Annotated[int | None, typer.Option("--truth-res", help="--add-to --truth: the adaptive-vs-fixed fits' resolution")] = None):
+          truth_res: Annotated[int | None, typer.Option("--truth-res", help="--add-to --truth: the adaptive-vs-fixed fits' resolution")] = None,
+          overwrite: OverwriteOpt = False):
     """Time every model (forward, value-and-gradient, fits), its GLSL on the GL driver and Mitsuba."""
     from dataclasses import replace
 
     from .bench import BenchConfig, amend_bench, run_bench
-    from .bench.report import load_result, write_markdown
-    from .imageio import check_output_file
+    from .bench.report import json_guard, load_result, markdown_guard, write_markdown
 
     if add_to:
         load_result(add_to, "--add-to")
         _check_models(model)
         if not model and not truth:
-            raise ValueError("--add-to: name what to measure: --model NAME (repeat) and/or --truth.")
+            raise FieldError("--add-to", "name what to measure: --model NAME (repeat) and/or --truth.")
         if truth_res is not None:
             _check_int("--truth-res", truth_res, 8, 1024)
         if md:
-            check_output_file(md, "--md")
+            markdown_guard(md, overwrite=overwrite, field="--md")
         command = ("difftrans bench --add-to " + add_to + "".join(f" --model {m}" for m in model or [])
                    + (" --truth" if truth else "") + (f" --truth-res {truth_res}" if truth_res else "")
                    + (f" --md {md}" if md else ""))
         _environment()
         amend_bench(add_to, tuple(model or ()), truth=truth, adaptive_res=truth_res, md=md,
-                    command=command, log=lambda s: typer.echo(s, err=True))
+                    command=command, log=lambda s: typer.echo(s, err=True), overwrite=overwrite)
         typer.echo(f"added to {add_to}" + (f"; wrote {md}" if md else ""))
         return
 
     if from_json:
         if not md:
-            raise ValueError("--from-json: give --md, the document to regenerate.")
+            raise FieldError("--from-json", "give --md, the document to regenerate.")
         load_result(from_json, "--from-json")
-        check_output_file(md, "--md")
+        guard = markdown_guard(md, overwrite=overwrite, field="--md")
         try:
-            paths = write_markdown(from_json, md)
+            paths = write_markdown(from_json, md, guard=guard)
         except ValueError as exc:
             raise _flagged(exc, {"from_json": "--from-json"}) from None
         typer.echo(f"wrote {paths['markdown']} and {paths['chart']}")
@@ -580,13 +597,17 @@ def bench(out: Annotated[str, typer.Option("--out", help="the result JSON")] = "
         _check_models(model)
         cfg = replace(cfg, models=tuple(model), fit_models=tuple(m for m in cfg.fit_models if m in model),
                       memory_models=tuple(m for m in cfg.memory_models if m in model))
-    check_output_file(out, "--out")
+    json_guard(out, overwrite=overwrite, field="--out")
     if md:
-        check_output_file(md, "--md")
+        markdown_guard(md, overwrite=overwrite, field="--md")
     command = "difftrans bench" + (" --quick" if quick else "") + "".join(f" --model {m}" for m in model or []) \
         + f" --out {out}" + (f" --md {md}" if md else "")
     _environment()
-    result = run_bench(cfg, out, md=md, command=command, log=lambda s: typer.echo(s, err=True))
+    try:
+        result = run_bench(cfg, out, md=md, command=command, log=lambda s: typer.echo(s, err=True),
+                           overwrite=overwrite)
+    except ValueError as exc:
+        raise _flagged(exc, {"out": "--out", "md": "--md"}) from None
     met = sum(t["met"] for t in result["targets"])
     typer.echo(f"{len(result['models'])} models in {result['seconds']:.0f} s; targets met "
                f"{met}/{len(result['targets'])}\nresults: {out}" + (f"\nreport: {md}" if md else ""))
@@ -594,22 +615,38 @@ def bench(out: Annotated[str, typer.Option("--out", help="the result JSON")] = "
 
 # ---- errors ----------------------------------------------------------------------------------
 
-#: OSErrors that are always about a path the user gave (or the environment), never a bug
+#: OSErrors that are always about a path the user gave, never a bug
 _PATH_ERRORS = (FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,
                 PermissionError)
+#: errno values of the machine, not of the path: a full or read-only disk, an I/O error, a quota
+_MACHINE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.ENOMEM,
+                             errno.EMFILE, errno.ENFILE})
+
+#: exit code of each cause
+EXIT_INPUT, EXIT_BUG, EXIT_DIVERGED, EXIT_ENVIRONMENT = 2, 1, 3, 4
 
 
-def _anticipated(exc: BaseException) -> bool:
-    """An input or environment problem: a ValueError (SceneError, MediumError, ...), a KeyError
-    (an unknown name), or an OSError about a path."""
+def _cause(exc: BaseException) -> str:
+    """``input``, ``environment`` or ``bug`` (see the module docstring)."""
+    if isinstance(exc, EnvironmentProblem | MemoryError | ConnectionError | TimeoutError):
+        return "environment"
     if isinstance(exc, OSError):
-        return isinstance(exc, _PATH_ERRORS) or exc.filename is not None
-    return isinstance(exc, ValueError | KeyError)
+        if exc.errno in _MACHINE_ERRNOS:
+            return "environment"
+        return "input" if isinstance(exc, _PATH_ERRORS) or exc.filename is not None else "bug"
+    return "input" if isinstance(exc, InputError) else "bug"
 
 
 def _message(exc: BaseException) -> str:
     if isinstance(exc, KeyError) and len(exc.args) == 1 and isinstance(exc.args[0], str):
         msg = exc.args[0]
+    elif isinstance(exc, OSError) and exc.errno in _MACHINE_ERRNOS:
+        where = f" writing {exc.filename}" if exc.filename is not None else ""
+        msg = (f"disk: {exc.strerror or type(exc).__name__}{where}; free space (or use another "
+               "--out / DIFFTRANS_CACHE) and rerun: finished work is kept.")
+    elif isinstance(exc, MemoryError):
+        msg = ("memory: the machine ran out of memory; lower --res, --shadow-res, --uv-res or "
+               "--supersample, or free memory, and rerun.")
     elif isinstance(exc, OSError) and exc.filename is not None:
         target = f" -> {exc.filename2}" if exc.filename2 is not None else ""
         msg = (f"{exc.filename}{target}: {exc.strerror or type(exc).__name__}; check the path and "
@@ -653,10 +690,11 @@ def _write_log(exc: BaseException, argv) -> str | None:
 
 
 def _report(exc: BaseException, argv) -> int:
-    """Print one line for ``exc``; returns the exit code (2 anticipated, 1 unexpected)."""
-    if _anticipated(exc):
+    """Print one line for ``exc``; returns the exit code of its cause (:func:`_cause`)."""
+    cause = _cause(exc)
+    if cause != "bug":
         typer.secho(f"error: {_message(exc)}", fg=typer.colors.RED, err=True)
-        return 2
+        return EXIT_INPUT if cause == "input" else EXIT_ENVIRONMENT
     path = _write_log(exc, argv)
     where = (f"the traceback is in {path}" if path else "no log file could be written; the "
              "traceback follows")

@@ -31,7 +31,7 @@ from .errors import FieldError
 
 __all__ = ["atomic_write", "write_exr", "read_exr", "write_png", "tonemap", "write_json",
            "srgb_encode", "false_colour", "check_output_name", "output_path", "check_output_folder",
-           "check_output_file", "OutputFolder", "OUTPUTS_MANIFEST"]
+           "check_output_file", "check_output_relpath", "OutputFolder", "OUTPUTS_MANIFEST"]
 
 
 def atomic_write(path: str, writer: Callable[[str], None], suffix: str | None = None) -> str:
@@ -286,12 +286,47 @@ def check_output_file(path, field: str = "--out") -> str:
     return full
 
 
-def _stat(path: str) -> dict | None:
+def check_output_relpath(name, field: str = "name") -> str:
+    """``name`` if it is a relative path of plain file names (:func:`check_output_name` for each
+    ``/``-separated part, e.g. ``charts/claim.png``), else ValueError naming ``field``."""
+    if not isinstance(name, str) or not name:
+        return check_output_name(name, field)
+    for part in name.split("/"):
+        check_output_name(part, field)
+    return name
+
+
+def _sha256(path: str) -> str | None:
+    import hashlib
+
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError:
+        return None
+    return h.hexdigest()
+
+
+def _stat(path: str, digest: bool = False) -> dict | None:
+    """Size and modification time of ``path`` (and, with ``digest``, its SHA-256), or None."""
     try:
         st = os.lstat(path)
     except OSError:
         return None
-    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    rec = {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    if digest and os.path.isfile(path) and not os.path.islink(path):
+        rec["sha256"] = _sha256(path)
+    return rec
+
+
+def _relpath_ok(name) -> bool:
+    try:
+        check_output_relpath(name)
+    except ValueError:
+        return False
+    return True
 
 
 class OutputFolder:
@@ -304,25 +339,38 @@ class OutputFolder:
     run of the same command recorded and this one did not rewrite, then records the new set).
 
     A file is difftrans's own when ``difftrans-outputs.json`` records it (for any command) and it
-    is unchanged since (same size and modification time), or is pending from an interrupted run.
-    Anything else in the folder is the user's: never removed; replaced only with ``overwrite``.
+    is unchanged since (same size and modification time, or same size and SHA-256: a copied or
+    cloned folder whose record came along), or is pending from an interrupted run. Anything else
+    in the folder is the user's: never removed; replaced only with ``overwrite``. A file named
+    like the record that is not one is the user's too.
+
+    Names are plain file names or relative paths of them (``charts/claim.png``): nothing is ever
+    written outside the folder. A ``shared`` folder is one the user keeps other files in (the
+    study's ``experiments/`` beside notebooks, the repository root for ``BENCHMARKS.md``): its
+    other files never stop a run; only a file of a name the run writes does.
     """
 
-    def __init__(self, out: str, command: str, *, overwrite: bool = False, field: str = "--out"):
+    def __init__(self, out: str, command: str, *, overwrite: bool = False, field: str = "--out",
+                 shared: bool = False):
         self.out = os.fspath(out)
         self.command = command
         self.overwrite = bool(overwrite)
         self.field = field
+        self.shared = bool(shared)
         check_output_folder(self.out, field)
         self._runs = self._read()
         #: the record as this run found it: what a commit may remove is judged against it alone
         self._found = self._runs
-        if os.path.isdir(self.out) and self._runs is None and not self.overwrite:
+        if (self._runs is None and os.path.lexists(self.manifest) and not self.overwrite):
+            raise FieldError(field, f"{self.manifest!r} is not a record difftrans wrote (it is "
+                             "the name of the record of a folder's outputs); move it away, choose "
+                             f"another folder, or {_OVERWRITE} to replace it.")
+        if os.path.isdir(self.out) and self._runs is None and not self.overwrite and not self.shared:
             foreign = self._foreign()
             if foreign:
                 shown = ", ".join(repr(n) for n in foreign[:3]) + (", ..." if len(foreign) > 3 else "")
-                raise ValueError(
-                    f"{field}: {self.out!r} already holds files that difftrans did not write "
+                raise FieldError(
+                    field, f"{self.out!r} already holds files that difftrans did not write "
                     f"({shown}); choose a new or empty folder, or {_OVERWRITE} to write there anyway "
                     "(only files of the names difftrans writes are replaced; nothing is deleted).")
 
@@ -347,7 +395,7 @@ class OutputFolder:
                 continue
             # a name that is not a plain file name is never trusted (nothing outside is touched)
             runs[str(cmd)] = {n: (s if isinstance(s, dict) else None) for n, s in files.items()
-                              if isinstance(n, str) and _SAFE_NAME.fullmatch(n) and ".." not in n}
+                              if _relpath_ok(n)}
         return runs
 
     def _write(self, runs: dict, complete: dict) -> None:
@@ -361,12 +409,16 @@ class OutputFolder:
     def owned(self, name: str, runs: dict | None = None) -> bool:
         """Whether the file ``name`` in the folder is difftrans's own (see the class docstring),
         by the record ``runs`` (default: the current one)."""
-        now = _stat(os.path.join(self.out, name))
+        path = os.path.join(self.out, name)
+        now = _stat(path)
         for files in ((self._runs if runs is None else runs) or {}).values():
             if name in files:
                 rec = files[name]
                 if rec is None or now is None or (rec.get("size"), rec.get("mtime_ns")) == (
                         now["size"], now["mtime_ns"]):
+                    return True
+                if (rec.get("size") == now["size"] and isinstance(rec.get("sha256"), str)
+                        and rec["sha256"] == _sha256(path)):
                     return True
         return False
 
@@ -378,16 +430,16 @@ class OutputFolder:
     def check_names(self, names: Iterable[str]) -> list[str]:
         """Refuse (ValueError) names that are not plain file names, or that would replace a file
         that is not difftrans's own (unless ``overwrite``); nothing is written."""
-        names = [check_output_name(n, f"{self.field} file") for n in names]
+        names = [check_output_relpath(n, f"{self.field} file") for n in names]
         clash = []
         for n in names:
-            output_path(self.out, n, f"{self.field} file")
+            self.path(n)
             if os.path.lexists(os.path.join(self.out, n)) and not self.owned(n):
                 clash.append(n)
         if clash and not self.overwrite:
             shown = ", ".join(repr(n) for n in clash[:3]) + (", ..." if len(clash) > 3 else "")
-            raise ValueError(
-                f"{self.field}: {self.out!r} holds {shown}, which difftrans did not write (or which "
+            raise FieldError(
+                self.field, f"{self.out!r} holds {shown}, which difftrans did not write (or which "
                 f"changed since it did); move {'it' if len(clash) == 1 else 'them'} away, choose "
                 f"another folder, or {_OVERWRITE} to replace {'it' if len(clash) == 1 else 'them'}.")
         return names
@@ -396,7 +448,10 @@ class OutputFolder:
         """:meth:`check_names`, create the folder and record ``names`` as pending."""
         names = self.check_names(names)
         os.makedirs(self.out, exist_ok=True)
-        runs = {k: dict(v) for k, v in (self._runs or {}).items()}
+        self.makedirs(names)
+        # the record as it is now: another command may have written into the folder since
+        runs = {k: dict(v) for k, v in (self._read() or {}).items()}
+        runs[self.command] = dict((self._runs or {}).get(self.command, {}))
         mine = runs.setdefault(self.command, {})
         for n in names:
             mine[n] = None
@@ -405,15 +460,30 @@ class OutputFolder:
         return names
 
     def path(self, name: str) -> str:
-        """The path of ``name`` in the folder (a plain file name, see :func:`output_path`)."""
-        return output_path(self.out, name, f"{self.field} file")
+        """The path of ``name`` in the folder (a plain file name or a relative path of them, see
+        :func:`output_path`); refused when a part of it is a file or a link, or it is a folder."""
+        name = check_output_relpath(name, f"{self.field} file")
+        *dirs, base = name.split("/")
+        folder = self.out
+        for d in dirs:
+            folder = os.path.join(folder, d)
+            if os.path.islink(folder) or (os.path.lexists(folder) and not os.path.isdir(folder)):
+                raise FieldError(f"{self.field} file", f"{folder!r} is in the way of {name!r} (a "
+                                 "file or a link where difftrans writes a folder); move it away or "
+                                 "choose another output folder.")
+        return output_path(folder, base, f"{self.field} file")
+
+    def makedirs(self, names: Iterable[str]) -> None:
+        """Create the folders the relative paths ``names`` need (inside the output folder)."""
+        for n in names:
+            os.makedirs(os.path.dirname(self.path(n)) or self.out, exist_ok=True)
 
     def commit(self, written: Iterable[str]) -> list[str]:
         """Record ``written`` as this command's files; remove the files this command's previous
         run recorded (as the record was found, before :meth:`begin`) that were not rewritten,
         only while unchanged. A recorded file the user changed is the user's from then on.
         Returns the names removed."""
-        written = [check_output_name(n, f"{self.field} file") for n in written]
+        written = [check_output_relpath(n, f"{self.field} file") for n in written]
         found = self._found or {}
         removed = []
         for n in sorted(set(found.get(self.command, {})) - set(written)):
@@ -423,8 +493,8 @@ class OutputFolder:
                     os.unlink(p)
                 removed.append(n)
         runs = {cmd: {n: st for n, st in files.items() if n not in written}
-                for cmd, files in (self._runs or {}).items() if cmd != self.command}
-        runs[self.command] = {n: _stat(os.path.join(self.out, n)) for n in written
+                for cmd, files in (self._read() or {}).items() if cmd != self.command}
+        runs[self.command] = {n: _stat(os.path.join(self.out, n), digest=True) for n in written
                               if os.path.lexists(os.path.join(self.out, n))}
         self._write(runs, {})
         self._runs = self._found = runs
@@ -432,12 +502,11 @@ class OutputFolder:
 
     @contextlib.contextmanager
     def staging(self) -> Iterator[str]:
-        """A temporary folder beside the output folder (same file system) for a writer that
-        names its own files; removed on exit. Move its files in with :meth:`install`."""
-        parent = os.path.dirname(os.path.abspath(self.out))
-        os.makedirs(parent, exist_ok=True)
-        tmp = tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}{os.path.basename(os.path.abspath(self.out))}-",
-                               dir=parent)
+        """A temporary folder inside the output folder (a hidden ``.tmp-`` entry: never the
+        user's, never outside ``out``) for a writer that names its own files; removed on exit.
+        Move its files in with :meth:`install`."""
+        os.makedirs(self.out, exist_ok=True)
+        tmp = tempfile.mkdtemp(prefix=f"{_TMP_PREFIX}{self.command}-", dir=self.out)
         try:
             yield tmp
         finally:

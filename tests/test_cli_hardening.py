@@ -1,7 +1,7 @@
 """Hardening of the command line (issue 15): output paths that cannot leave ``--out``, output
 folders whose other files are never touched (``difftrans-outputs.json``, ``--overwrite``),
 every argument and the environment checked before the work, one ``error:`` line and exit code 2
-for every input or environment problem, exit code 1 and a log file for a bug, and XLA's false
+for every input problem (4 for the environment's), exit code 1 and a log file for a bug, and XLA's false
 ``cpu_aot_loader`` errors silenced.
 
 Every case goes through ``difftrans.cli.main`` (in process; the XLA check in fresh processes) on
@@ -37,10 +37,11 @@ def run(args: list[str], capsys) -> tuple[int, str, str]:
     return code, cap.out, cap.err
 
 
-def refused(args, capsys, *fields: str) -> str:
-    """Run, expect exit code 2 with one ``error:`` line naming every one of ``fields``."""
-    code, _, err = run(args, capsys)
-    assert code == 2, err
+def refused(args, capsys, *fields: str, code: int = 2) -> str:
+    """Run, expect exit code ``code`` (2: bad input; 4: the environment) with one ``error:`` line
+    naming every one of ``fields``."""
+    got, _, err = run(args, capsys)
+    assert got == code, err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), err
     assert "Traceback" not in err
@@ -262,7 +263,8 @@ def test_interrupted_run_leaves_whole_files_and_a_rerun_equals_a_clean_run(tmp_p
         return real(p, *a, **k)
 
     monkeypatch.setattr(imageio, "write_exr", full_disk)
-    refused(["render", path, "--out", out, *RENDER], capsys, "fill.exr", "No space left on device")
+    refused(["render", path, "--out", out, *RENDER], capsys, "disk:", "fill.exr", "No space left on device",
+            code=4)  # the machine, not the input
     monkeypatch.setattr(imageio, "write_exr", real)
     assert (out / "key.exr").is_file() and not (out / "fill.exr").exists()
     assert not [n for n in _names(out) if n.startswith(".tmp-")]
@@ -433,7 +435,7 @@ def test_cache_folder_that_is_a_file_fails_at_once(command, tmp_path, capsys, mo
     f.write_text("keep")
     monkeypatch.setenv("DIFFTRANS_CACHE", str(f))
     out = tmp_path / ("b.json" if command[0] == "bench" else "out")
-    refused([*command, "--out", out], capsys, "DIFFTRANS_CACHE", "is a file", "unset it")
+    refused([*command, "--out", out], capsys, "DIFFTRANS_CACHE", "is a file", "unset it", code=4)
     assert f.read_text() == "keep" and not out.exists()
 
 
@@ -519,14 +521,63 @@ def test_unexpected_error_prints_the_log_path_and_exits_1(tmp_path, capsys, monk
     assert path and path.startswith(str(tmp_path / "tmp"))
 
 
+@pytest.mark.parametrize("raised", [ValueError("steps: an internal check"), KeyError("scene"),
+                                    UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte")])
+def test_internal_value_and_key_errors_are_bugs_not_input_errors(raised, tmp_path, capsys, monkeypatch):
+    """Only an InputError is bad input: a plain ValueError or KeyError from inside (even one whose
+    message looks like a field's) is a bug, exit 1 with the log."""
+    import difftrans.scene
+
+    def fail(*a, **k):
+        raise raised
+
+    monkeypatch.setenv("DIFFTRANS_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(difftrans.scene, "load_scene", fail)
+    code, _, err = run(["render", "skin_sphere", "--out", tmp_path / "o"], capsys)
+    assert code == 1 and f"unexpected {type(raised).__name__}" in err and "bug" in err, err
+    assert list((tmp_path / "cache" / "logs").glob("difftrans-error-*.log"))
+
+
+@pytest.mark.parametrize("raised,what", [(MemoryError(), "memory:"),
+                                         (OSError(28, "No space left on device"), "disk:"),
+                                         (ConnectionRefusedError(111, "Connection refused"), "Connection")])
+def test_machine_problems_exit_4(raised, what, tmp_path, capsys, monkeypatch):
+    import difftrans.scene
+
+    def fail(*a, **k):
+        raise raised
+
+    monkeypatch.setattr(difftrans.scene, "load_scene", fail)
+    refused(["render", "skin_sphere", "--out", tmp_path / "o"], capsys, what, code=4)
+
+
+def test_unreachable_scheduler_is_the_environment_and_costs_seconds(tmp_path, capsys):
+    import socket
+    import time
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.perf_counter()
+    out = tmp_path / "study"
+    refused(["study", "--quick", "--scheduler", f"tcp://127.0.0.1:{port}", "--out", out], capsys,
+            "scheduler", f"tcp://127.0.0.1:{port}", "dask scheduler", code=4)
+    assert time.perf_counter() - t0 < 20 and not out.exists()
+    refused(["study", "--quick", "--scheduler", "127.0.0.1:8786", "--out", out], capsys,
+            "--scheduler", "tcp://HOST:PORT")
+    refused(["study", "--quick", "--scheduler", "tcp://127.0.0.1:notaport", "--out", out], capsys,
+            "--scheduler")
+    assert not out.exists()
+
+
 def test_unusable_mitsuba_variant_is_one_line(tmp_path):
     """In a fresh process (the variant is chosen once per process)."""
     env = {**os.environ, "DIFFTRANS_VARIANT": "no_such_rgb"}
     r = subprocess.run([sys.executable, "-m", "difftrans", "render", "skin_sphere", "--out",
                         str(tmp_path / "o"), "--res", "12", "12"], env=env, capture_output=True,
                        text=True, timeout=120)
-    assert r.returncode == 2, r.stderr
-    assert r.stderr.startswith("error: DIFFTRANS_VARIANT='no_such_rgb' cannot be used")
+    assert r.returncode == 4, r.stderr  # the environment, not the input
+    assert r.stderr.startswith("error: DIFFTRANS_VARIANT: 'no_such_rgb' cannot be used")
     assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()
 
 

@@ -276,9 +276,13 @@ def _targets(result: dict, cfg: BenchConfig) -> list[dict]:
 
 
 def run_bench(cfg: BenchConfig = BenchConfig(), out: str | None = None, *, md: str | None = None,
-              command: str = "", log: Callable[[str], None] | None = None) -> dict:
+              command: str = "", log: Callable[[str], None] | None = None,
+              overwrite: bool = False) -> dict:
     """Measure everything ``cfg`` asks for; write the JSON to ``out`` (and BENCHMARKS.md to ``md``,
-    with its chart beside it in ``benchmarks/``) when given.
+    with its chart beside it in ``benchmarks/``) when given. Both are guarded
+    (:func:`~difftrans.bench.report.json_guard`, :func:`~difftrans.bench.report.markdown_guard`):
+    a file of those names that difftrans did not write is refused before the first measurement,
+    unless ``overwrite``.
 
     Returns:
         The result dict (see the module docstring; units ms, s, MiB).
@@ -292,12 +296,10 @@ def run_bench(cfg: BenchConfig = BenchConfig(), out: str | None = None, *, md: s
     if unknown:
         raise FieldError("models", f"unknown {sorted(unknown)}; choose from {', '.join(MODEL_NAMES)}.")
     # the output paths are checked before the first measurement, not after the last
-    from ..imageio import check_output_file
+    from .report import json_guard, markdown_guard
 
-    if out:
-        check_output_file(out, "out")
-    if md:
-        check_output_file(md, "md")
+    out_guard = json_guard(out, overwrite=overwrite) if out else None
+    md_guard = markdown_guard(md, overwrite=overwrite) if md else None
     passes = PassOptions(**cfg.passes)
     t_start = time.perf_counter()
     machine = system.machine_info()
@@ -349,24 +351,34 @@ def run_bench(cfg: BenchConfig = BenchConfig(), out: str | None = None, *, md: s
     machine["load_average_end"] = system.load_average()
     result["seconds"] = time.perf_counter() - t_start
     if out:
-        _write_json(result, out)
+        _write_json(result, out, out_guard)
     if md:
         from .report import write_markdown
 
-        write_markdown(result, md, json_path=out)
+        write_markdown(result, md, json_path=out, guard=md_guard)
     return result
 
 
-def _write_json(result: dict, out: str) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    tmp = out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(result, f, indent=1, default=_jsonable)
-    os.replace(tmp, out)
+def _write_json(result: dict, out: str, guard=None) -> None:
+    """Write ``result`` to ``out`` atomically; through ``guard`` (recorded) when given."""
+    from ..imageio import atomic_write
+
+    def dump(tmp):
+        with open(tmp, "w") as f:
+            json.dump(result, f, indent=1, default=_jsonable)
+
+    if guard is None:
+        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+        atomic_write(out, dump)
+        return
+    (name,) = guard.begin([os.path.basename(out)])
+    atomic_write(guard.path(name), dump)
+    guard.commit([name])
 
 
 def amend_bench(path: str, models: tuple = (), *, truth: bool = False, adaptive_res: int | None = None,
-                md: str | None = None, command: str = "", log: Callable[[str], None] | None = None) -> dict:
+                md: str | None = None, command: str = "", log: Callable[[str], None] | None = None,
+                overwrite: bool = False) -> dict:
     """Measure ``models`` (the per-model tables: forward, value-and-gradient, GLSL) and, with
     ``truth``, the ground-truth table, with the configuration recorded in the result at ``path``,
     and add them to it (a model already there is measured again and replaced). Each amendment is
@@ -391,10 +403,11 @@ def amend_bench(path: str, models: tuple = (), *, truth: bool = False, adaptive_
         raise FieldError("models", f"unknown {sorted(unknown)}; choose from {', '.join(MODEL_NAMES)}.")
     if adaptive_res is not None and not (isinstance(adaptive_res, int) and 8 <= adaptive_res <= 1024):
         raise FieldError("adaptive_res", f"a resolution 8..1024, got {adaptive_res!r}.")
+    md_guard = None
     if md:
-        from ..imageio import check_output_file
+        from .report import markdown_guard
 
-        check_output_file(md, "md")
+        md_guard = markdown_guard(md, overwrite=overwrite)
     known = {f.name for f in fields(BenchConfig)}
     rec = {k: tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else v
            for k, v in result["config"].items() if k in known}
@@ -431,7 +444,7 @@ def amend_bench(path: str, models: tuple = (), *, truth: bool = False, adaptive_
     if md:
         from .report import write_markdown
 
-        write_markdown(result, md, json_path=path)
+        write_markdown(result, md, json_path=path, guard=md_guard)
     return result
 
 

@@ -273,7 +273,9 @@ def plot_time_vs_resolution(r: dict, path: str) -> str:
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path)
+    from ..imageio import atomic_write
+
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
     plt.close(fig)
     return path
 
@@ -317,10 +319,43 @@ def load_result(path: str, field: str = "from_json") -> dict:
     return r
 
 
-def write_markdown(r: dict | str, md_path: str, *, json_path: str | None = None) -> dict:
+def _chart_name() -> str:
+    return CHART_FILE.replace(os.sep, "/")
+
+
+def markdown_guard(md_path: str, *, overwrite: bool = False, field: str = "md"):
+    """The output guard of BENCHMARKS.md at ``md_path`` and its chart beside it
+    (:class:`difftrans.imageio.OutputFolder` over the document's folder, shared with the user's
+    other files, command ``bench-md``): checks now, before anything is measured, that neither
+    replaces a file difftrans did not write, unless ``overwrite``."""
+    from ..imageio import OutputFolder, check_output_file
+
+    full = check_output_file(md_path, field)
+    guard = OutputFolder(os.path.dirname(full), "bench-md", overwrite=overwrite, field=field,
+                         shared=True)
+    guard.check_names([os.path.basename(full), _chart_name()])
+    return guard
+
+
+def json_guard(path: str, *, overwrite: bool = False, field: str = "out"):
+    """The output guard of a bench result's JSON at ``path`` (command ``bench``; see
+    :func:`markdown_guard`)."""
+    from ..imageio import OutputFolder, check_output_file
+
+    full = check_output_file(path, field)
+    guard = OutputFolder(os.path.dirname(full), "bench", overwrite=overwrite, field=field,
+                         shared=True)
+    guard.check_names([os.path.basename(full)])
+    return guard
+
+
+def write_markdown(r: dict | str, md_path: str, *, json_path: str | None = None,
+                   guard=None) -> dict:
     """Write BENCHMARKS.md (``md_path``) and its chart (``benchmarks/time_vs_resolution.png`` beside
     it) from a bench result or the path of its JSON (checked by :func:`load_result`). The
-    document is generated before anything is written. Returns the paths written."""
+    document is generated before anything is written. ``guard``: the folder's guard
+    (:func:`markdown_guard`; made here when None, refusing a user's file). Returns the paths
+    written."""
     source = None
     if isinstance(r, str):
         source = r
@@ -337,10 +372,16 @@ def write_markdown(r: dict | str, md_path: str, *, json_path: str | None = None)
             raise
         raise FieldError("from_json", f"{source!r} is missing or has a malformed field ({exc!r}): an "
                          "incomplete or hand-edited result; rerun the benchmark.") from None
-    os.makedirs(root, exist_ok=True)
-    chart = plot_time_vs_resolution(r, os.path.join(root, CHART_FILE))
-    tmp = md_path + ".tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, md_path)
+    from ..imageio import atomic_write
+
+    guard = guard if guard is not None else markdown_guard(md_path)
+    names = guard.begin([os.path.basename(md_path), _chart_name()])
+    chart = plot_time_vs_resolution(r, guard.path(names[1]))
+    atomic_write(guard.path(names[0]), lambda tmp: _write_text(tmp, text))
+    guard.commit(names)
     return {"markdown": md_path, "chart": chart}
+
+
+def _write_text(path: str, text: str) -> None:
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)

@@ -15,6 +15,8 @@ from .report import claim_summary, cost_table, pareto_front
 
 __all__ = ["make_charts", "CHARTS"]
 
+#: the folder of the charts, inside the study's output folder
+CHARTS_DIR = "charts"
 CHARTS = ("claim_look.png", "family_look.png", "oracle_gap.png", "speed_accuracy.png",
           "direction_look.png", "sensitivity.png", "thickness_error.png", "shadowmap.png",
           "tsd_uv.png", "restarts.png", "fog_encoding.png", "model_selection.png", "study_cost.png")

@@ -26,6 +26,11 @@ THRESHOLD = 0.9
 _DIRS = ("front", "side", "grazing", "back")
 
 
+#: the table's files and the report, inside the study's output folder
+TABLE_FILES = ("results.csv", "results.parquet", "results.json")
+RESULTS_FILE = "RESULTS.md"
+
+
 def write_table(rows: list[dict], out: str):
     """All rows as a DataFrame, written to results.csv / results.parquet / results.json."""
     import pandas as pd
@@ -696,6 +701,6 @@ def write_results_md(table, out: str, cfg, chart_files: list[str], failed: list,
     if failed:
         L += ["## Tasks that failed", ""] + [f"- `{f['key']}`: {f['error']}" for f in failed] + [""]
     text = "\n".join(L) + "\n"
-    path = os.path.join(out, "RESULTS.md")
+    path = os.path.join(out, RESULTS_FILE)
     imageio.atomic_write(path, lambda tmp: open(tmp, "w").write(text))
     return path

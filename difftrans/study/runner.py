@@ -17,7 +17,7 @@ import json
 import os
 from dataclasses import dataclass, field
 
-from ..errors import FieldError
+from ..errors import EnvironmentProblem, FieldError
 
 __all__ = ["StudyConfig", "Task", "plan", "run_study", "run_task", "load_rows"]
 
@@ -354,6 +354,35 @@ def load_rows(out: str, tasks: list[Task]) -> list[dict]:
     return rows
 
 
+#: seconds to wait for the Dask scheduler's port before the sweep starts (a refused connection
+#: answers at once; an address that drops packets would otherwise hang for Dask's 30 s)
+SCHEDULER_TIMEOUT = 5.0
+
+
+def check_scheduler(address) -> str:
+    """``address`` (``tcp://host:port``) if its port answers; FieldError naming ``scheduler`` for a
+    malformed address, :class:`~difftrans.errors.EnvironmentProblem` for one nothing answers at
+    (checked before any task runs, so a typo costs seconds, not the cost phase)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    if not isinstance(address, str) or "://" not in address:
+        raise FieldError("scheduler", f"a Dask scheduler address tcp://HOST:PORT, got {address!r}.")
+    parts = urlsplit(address)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme not in ("tcp", "tls") or not parts.hostname or port is None:
+        raise FieldError("scheduler", f"a Dask scheduler address tcp://HOST:PORT, got {address!r}.")
+    try:
+        socket.create_connection((parts.hostname, port), timeout=SCHEDULER_TIMEOUT).close()
+    except OSError as exc:
+        raise EnvironmentProblem("scheduler", f"nothing answers at {address!r} ({exc.strerror or exc}); "
+                                 "start it (`dask scheduler`) or check the address.") from None
+    return address
+
+
 def _execute(todo: list[Task], out: str, workers: int, scheduler: str | None, progress, fn=None):
     """Yield task results as they finish (``fn``: the task runner, :func:`run_task`)."""
     fn = fn or run_task
@@ -363,7 +392,12 @@ def _execute(todo: list[Task], out: str, workers: int, scheduler: str | None, pr
     if scheduler:
         from distributed import Client, as_completed
 
-        with Client(scheduler) as client:
+        try:
+            client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT * 6:.0f}s")
+        except (OSError, TimeoutError) as exc:
+            raise EnvironmentProblem("scheduler", f"could not connect to {scheduler!r} ({exc}); check "
+                                     "that the scheduler is running and reachable.") from None
+        with client:
             futures = client.map(fn, payload, out=out, pure=False)
             keys = {f.key: Task(p["kind"], p["params"]).key for f, p in zip(futures, payload, strict=True)}
             for fut in as_completed(futures):
@@ -502,8 +536,12 @@ def _phases(todo: list[Task], workers: int, scheduler: str | None) -> list[tuple
 
 def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None = None,
               scheduler: str | None = None, only: list[str] | None = None,
-              report_only: bool = False) -> dict:
+              report_only: bool = False, overwrite: bool = False) -> dict:
     """Run (or resume) the sweep and write the table, charts and RESULTS.md under ``out``.
+
+    ``out`` is guarded like every output folder (:class:`difftrans.imageio.OutputFolder`, shared:
+    it may hold the user's other files, e.g. notebooks): a file of one of the report's names that
+    difftrans did not write is refused before any task runs, unless ``overwrite``.
 
     Args:
         workers: local worker processes (default: 1 per 2 CPU cores; 0 runs in this process).
@@ -518,6 +556,7 @@ def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None =
     """
     from tqdm.auto import tqdm
 
+    from .. import imageio
     from . import charts, report
 
     cfg = cfg or StudyConfig()
@@ -528,6 +567,11 @@ def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None =
         if unknown:
             raise FieldError("only", f"unknown experiment(s) {sorted(unknown)}.")
         tasks = [t for t in tasks if t.kind in only]
+    if scheduler is not None and not report_only:
+        check_scheduler(scheduler)
+    folder = imageio.OutputFolder(out, "study", overwrite=overwrite, field="out", shared=True)
+    names = folder.check_names(list(report.TABLE_FILES) + [report.RESULTS_FILE]
+                               + [f"{charts.CHARTS_DIR}/{c}" for c in charts.CHARTS])
     os.makedirs(out, exist_ok=True)
     todo = [t for t in tasks if _done(out, t) is None]
     n_todo = len(todo)
@@ -543,10 +587,13 @@ def run_study(out: str, cfg: StudyConfig | None = None, *, workers: int | None =
                 if "error" in res:
                     failed.append(res)
     rows = load_rows(out, tasks)
+    folder.begin(names)
     table = report.write_table(rows, out)
-    chart_files = charts.make_charts(table, os.path.join(out, "charts"))
+    chart_files = charts.make_charts(table, os.path.join(out, charts.CHARTS_DIR))
     md = report.write_results_md(table, out, cfg, chart_files, failed, command=cfg.command(out, only),
                                  status=report.sweep_status(table, tasks))
+    folder.commit(list(report.TABLE_FILES) + [report.RESULTS_FILE]
+                  + [f"{charts.CHARTS_DIR}/{os.path.basename(p)}" for p in chart_files if p])
     return {"tasks": len(tasks), "done": len(tasks) - n_todo, "computed": len(todo) - len(failed),
             "failed": failed, "table": os.path.join(out, "results.csv"), "results_md": md,
             "charts": chart_files}
