@@ -111,7 +111,7 @@ def _check_maps(supersample: int, shadow_res: int, uv_res: int) -> None:
 
 
 def _check_pass_memory(sc, n_lights: int, supersample: int, shadow_res: int, uv_res: int,
-                       model: str | None = "auto") -> None:
+                       model: str | list[str] | None = "auto") -> None:
     """Refuse map sizes whose estimated peak memory (:func:`difftrans.passes.memory.check_memory`,
     calibrated on measured runs) exceeds the share of the machine's available memory; ``model``
     None: the passes are only built (``gbuffer``)."""
@@ -121,7 +121,8 @@ def _check_pass_memory(sc, n_lights: int, supersample: int, shadow_res: int, uv_
     if model not in (None, "auto"):
         from .render.registry import make_model
 
-        uv = "model" if "uv" in make_model(model).passes else "none"
+        names = [model] if isinstance(model, str) else list(model)
+        uv = "model" if any("uv" in make_model(n).passes for n in names) else "none"
     try:
         check_memory(sc.resolution, n_lights, supersample, shadow_res, uv_res, uv=uv)
     except FieldError as exc:
@@ -311,6 +312,18 @@ def study(out: OutOpt = "out/study",
                f"{len(info['failed'])} failed)\ntable: {info['table']}\nresults: {info['results_md']}")
 
 
+def _model_list(model: list[str] | None) -> list[str]:
+    """``--model`` (repeatable): one name, ``auto`` (the default), or several names to compare."""
+    names = list(model or ["auto"])
+    _check_models([n for n in names if n != "auto"])
+    if "auto" in names and len(names) > 1:
+        raise FieldError("--model", "auto already compares every candidate; name the models to "
+                         "compare (repeat --model), or auto alone.")
+    if len(set(names)) != len(names):
+        raise FieldError("--model", f"{names} names a model twice; name each once.")
+    return names
+
+
 def _parse_options(items: list[str] | None, model: str | None = None) -> dict:
     """``key=value`` strings -> dict (values parsed as JSON when possible: 8, true, "x", [1,2]),
     validated against the model's declared options (types, ranges) when ``model`` is given."""
@@ -320,7 +333,7 @@ def _parse_options(items: list[str] | None, model: str | None = None) -> dict:
         out = option_strings(items)
     except ValueError as exc:
         raise FieldError("--option", f"{exc}") from None
-    if model is not None and model != "auto":
+    if model is not None and model not in ("auto", "several"):
         from .render.registry import parse_model_options, spec
 
         spec(model)  # an unknown --model is named as such, not as an option problem
@@ -331,13 +344,16 @@ def _parse_options(items: list[str] | None, model: str | None = None) -> dict:
     elif model == "auto" and out:
         raise FieldError("--option", "--model auto chooses the options itself; drop --option or "
                          "name a model.")
+    elif model == "several" and out:
+        raise FieldError("--option", "options apply to one model; with several --model each is "
+                         "fitted at its defaults (drop --option, or fit one model).")
     return out
 
 
 def _model_help() -> str:
-    from .render.registry import MODEL_NAMES
-
-    return "|".join(MODEL_NAMES) + "|auto (options with -o; `difftrans models` lists them)"
+    # the names are not listed here: the registry imports JAX, and --help must not wait for it
+    return ("a registered model (`difftrans models` lists them with their options) or auto; "
+            "options with -o key=value")
 
 
 @app.command()
@@ -387,13 +403,13 @@ def _print_scores(outcome, doc: dict):
     if doc.get("selection"):
         for r in doc["selection"]["frontier"]:
             mark = "<- chosen" if r["chosen"] else ("best" if r["best"] else "")
-            typer.echo(f"  {r['label']:<22} E {r['debiased_lab']['estimate']:7.3f}  E-E_best "
-                       f"{iv(r['difference_to_best'])}  {mark}")
+            typer.echo(f"  {r['label']:<22} look {iv(r['look'])}  E {r['debiased_lab']['estimate']:7.3f}  "
+                       f"E-E_best {iv(r['difference_to_best'])}  {mark}")
 
 
 @app.command()
 def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")], out: OutOpt,
-        model: Annotated[str, typer.Option(help=_model_help())] = "auto",
+        model: Annotated[list[str] | None, typer.Option(help=_model_help() + "; repeat to fit several and compare them (one report, auto's rule picks params.json)")] = None,
         spp: Annotated[str, typer.Option(help="samples per pixel of the training ground truth, or 'auto': "
                                             "the smallest of 16/64/256 whose held-out look the larger ones do not move")] = str(defaults.TRAIN_SPP),
         score_spp: Annotated[int, typer.Option("--score-spp", help="spp of the scoring reference (the cap when adaptive)")] = defaults.SCORE_SPP,
@@ -448,14 +464,17 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
                         train_directions_spp=train_directions_spp,
                         passes=PassOptions(supersample=supersample, shadow_resolution=shadow_res,
                                            uv_resolution=uv_res)).validate()
-        options = _parse_options(option, model)
+        models = _model_list(model)
+        options = _parse_options(option, models[0] if len(models) == 1 else "several")
     except ValueError as exc:
         raise _flagged(exc, _FIT_FLAGS) from None
     _environment()
     folder = OutputFolder(out, "fit", overwrite=overwrite)
     sc = _scene(scene, res)
-    _check_model_kind(model, sc)
-    _check_pass_memory(sc, len(sc.lights), supersample, shadow_res, uv_res, model)
+    for m in models:
+        _check_model_kind(m, sc)
+    _check_pass_memory(sc, len(sc.lights), supersample, shadow_res, uv_res,
+                       models[0] if len(models) == 1 else models)
     folder.check_names(fit_output_names(lt.name for lt in sc.lights))
     if isinstance(cfg.folds, int) and cfg.folds > len(sc.lights) >= 2:
         typer.echo(f"--folds: {cfg.folds} folds asked, but {sc.name!r} has {len(sc.lights)} lights: "
@@ -471,7 +490,8 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
                    f"-> {sens['chosen']} spp", err=True)
         cfg = replace(cfg, spp=sens["chosen"])
         notes["training_spp"] = sens
-    outcome = fit_scene(sc, model, cfg, options=options, quick_selection=quick_selection)
+    outcome = fit_scene(sc, models[0] if len(models) == 1 else models, cfg, options=options,
+                        quick_selection=quick_selection)
     outcome.notes.update(notes)
     paths = write_outputs(outcome, out, overwrite=overwrite)
     f = outcome.fit
@@ -492,8 +512,11 @@ def fit(scene: Annotated[str, typer.Argument(help="preset name or scene .toml")]
 @app.command()
 def demo(out: OutOpt = "out/demo",
          steps: Annotated[int, typer.Option(help="optimiser step budget")] = defaults.DEMO["steps"],
+         quick: Annotated[bool, typer.Option(help="a smaller job: 32² px, lambert vs wrap vs depthmap (a couple of minutes)")] = False,
          overwrite: OverwriteOpt = False):
-    """The default job: fit the skin sphere under a ring of lights with --model auto."""
+    """The default job: fit the skin sphere under a ring of lights with --model auto, export the
+    chosen model's GLSL beside the report, and print what to run next."""
+    from .export.exporter import export
     from .fit import FitConfig, fit_scene, write_outputs
     from .fit.report import fit_output_names
     from .imageio import OutputFolder
@@ -501,17 +524,21 @@ def demo(out: OutOpt = "out/demo",
     from .scene import load_scene
 
     _check_int("--steps", steps, 1, MAX_STEPS)
-    d = defaults.DEMO
+    d = defaults.DEMO_QUICK if quick else defaults.DEMO
     _environment()
     folder = OutputFolder(out, "fit", overwrite=overwrite)
     sc = load_scene(d["scene"])
+    if "res" in d:
+        sc = sc.with_resolution(d["res"], d["res"])
     folder.check_names(fit_output_names(lt.name for lt in sc.lights))
     cfg = FitConfig(spp=d["spp"], score_spp=d["score_spp"], steps=steps, folds=d["folds"],
                     passes=PassOptions(shadow_resolution=d["shadow_resolution"],
                                        uv_resolution=d["uv_resolution"]))
-    typer.echo(f"demo: {sc.summary()}; fitting --model auto ({cfg.folds}-fold cross-validation, "
+    models = list(d.get("models", ["auto"]))
+    what = "--model auto" if models == ["auto"] else " ".join(f"--model {m}" for m in models)
+    typer.echo(f"demo: {sc.summary()}; fitting {what} ({cfg.folds}-fold cross-validation, "
                f"adaptive references up to {cfg.score_spp} spp)")
-    outcome = fit_scene(sc, "auto", cfg, quick_selection=True)
+    outcome = fit_scene(sc, models if len(models) > 1 else models[0], cfg, quick_selection=True)
     paths = write_outputs(outcome, out, overwrite=overwrite)
     f = outcome.fit
     typer.echo(f"chosen model: {outcome.selection.chosen_label}; held-out ΔE00 "
@@ -520,7 +547,13 @@ def demo(out: OutOpt = "out/demo",
     from .fit.report import report_document
 
     _print_scores(outcome, report_document(outcome))
-    typer.echo(f"report: {os.path.abspath(paths['report'])}")
+    params = os.path.join(out, "params.json")
+    shaders = export(params, "glsl", out, overwrite=overwrite)
+    typer.echo(f"report: {os.path.abspath(paths['report'])}\n"
+               f"GLSL: {', '.join(os.path.basename(p) for p in shaders)} in {os.path.abspath(out)}\n"
+               f"next: difftrans export {params} --format hlsl --out out/hlsl   (or textures, json, "
+               f"gltf --scene {d['scene']});  difftrans fit {d['scene']} --model auto --out out/fit "
+               "for the full candidate list")
 
 
 @app.command("export")

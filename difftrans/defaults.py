@@ -9,7 +9,7 @@ from __future__ import annotations
 
 __all__ = ["TRAIN_SPP", "SCORE_SPP", "TRUTH_SEED", "SCORE_SEED", "FOLDS", "MIN_SCORE_SPP",
            "TARGET_HALF_WIDTH", "MARGIN", "RENDER_NOISE_DE", "BACKDROP_SEED", "STEPS", "LR",
-           "OPTIMIZER", "LOSS", "TOL", "SUPERSAMPLE", "SHADOW_RESOLUTION", "UV_RESOLUTION",
+           "OPTIMIZER", "LOSS", "TOL", "SUPERSAMPLE", "SHADOW_RESOLUTION", "UV_RESOLUTION", "DEMO_QUICK",
            "BACKDROP_SPP", "MAX_HITS", "THICKNESS_RAYS", "THICKNESS_DISTANCE", "DEMO"]
 
 #: training ground truth (noisy is fine: the fit averages over many pixels and lights)
@@ -64,3 +64,8 @@ MARGIN = 0.5
 #: ``difftrans demo`` (``make demo``): a job that finishes in a couple of minutes on 2 cores
 DEMO = {"scene": "skin_sphere", "spp": 64, "score_spp": 1024, "steps": 200, "shadow_resolution": 256,
         "uv_resolution": 64, "folds": 2}
+#: ``difftrans demo --quick``: the same scene at 32² comparing three cheap models (a couple of
+#: minutes on 2 cores, measured in the README's quick start), then the GLSL export
+DEMO_QUICK = {"scene": "skin_sphere", "res": 32, "spp": 32, "score_spp": 256, "steps": 200,
+              "shadow_resolution": 128, "uv_resolution": 32, "folds": 2,
+              "models": ("lambert", "wrap", "depthmap")}

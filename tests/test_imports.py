@@ -25,3 +25,14 @@ def test_import_difftrans_is_light():
                         "print('jax' in sys.modules, 'mitsuba' in sys.modules)"],
                        capture_output=True, text=True)
     assert r.stdout.split() == ["False", "False"], r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["fit", "--help"], ["study", "--help"], ["scenes"],
+                                  ["render", "skin_sphere", "--out", "/proc/nope", "--spp", "0"]])
+def test_help_listing_and_bad_flags_never_load_jax_or_mitsuba(argv):
+    """Issue 28: help, the scene list and a refused flag answer without JAX or Mitsuba (seconds)."""
+    code = ("import sys\nfrom difftrans import cli\ntry:\n    cli.main(sys.argv[1:])\n"
+            "except SystemExit:\n    pass\n"
+            "print('jax' in sys.modules, 'mitsuba' in sys.modules, file=sys.stderr)")
+    r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True)
+    assert r.stderr.split()[-2:] == ["False", "False"], r.stderr[-2000:]

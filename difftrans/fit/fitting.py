@@ -461,7 +461,8 @@ def prepare_data(scene: Scene, passes, cfg: FitConfig) -> FitData:
                         spp=np.concatenate([np.asarray(train.spp), np.asarray(more.spp)]))
         fit_lights = fit_lights + extra_names
     first = min(cfg.min_score_spp, cfg.score_spp) if cfg.adaptive else cfg.score_spp
-    halves = render_halves(scene, scored, spp=first, seed=defaults.SCORE_SEED, pass_spp=cfg.pass_spp,
+    halves = render_halves(scene, scored, spp=first, seed=defaults.SCORE_SEED,
+                           pass_spp=scoring_pass_spp(scene, cfg),
                            desc="scoring reference")
     truth_seconds = time.perf_counter() - t0
     targets = (0.5 * (train.a + train.b)).astype(np.float32)
@@ -476,10 +477,21 @@ def prepare_data(scene: Scene, passes, cfg: FitConfig) -> FitData:
 def training_pass_spp(scene: Scene, cfg: FitConfig) -> int:
     """Samples per pass of the training renders: ``cfg.pass_spp``, else the truth layer's default
     for the resolution, halved until two passes (one per half) fit in ``cfg.spp``."""
+    return _pass_spp_within(scene, cfg, cfg.spp)
+
+
+def scoring_pass_spp(scene: Scene, cfg: FitConfig) -> int:
+    """Samples per pass of the scoring references: as :func:`training_pass_spp`, within
+    ``cfg.score_spp`` (the fixed count, or the adaptive cap), so that ``--score-spp 64`` renders
+    64 spp, not two default passes of 256."""
+    return _pass_spp_within(scene, cfg, cfg.score_spp)
+
+
+def _pass_spp_within(scene: Scene, cfg: FitConfig, spp: int) -> int:
     from ..truth.settings import default_pass_spp
 
     p = cfg.pass_spp or default_pass_spp(scene)
-    while p > 1 and 2 * p > cfg.spp:
+    while p > 1 and 2 * p > spp:
         p //= 2
     return int(p)
 
@@ -897,7 +909,8 @@ def refine_references(data: FitData, focus: list[ModelFit], lambert: ModelFit,
     t0 = time.perf_counter()
     h = render_progressive(data.scene, sc.lights, stop=stop, max_spp=cfg.score_spp,
                            min_spp=min(cfg.min_score_spp, cfg.score_spp), seed=defaults.SCORE_SEED,
-                           pass_spp=cfg.pass_spp, desc="scoring reference (adaptive)")
+                           pass_spp=scoring_pass_spp(data.scene, cfg),
+                           desc="scoring reference (adaptive)")
     stopped = ["spread" if i in spread and s == "rule" else str(s) for i, s in enumerate(h.stopped)]
     new = sc.with_references(h.a, h.b, h.spp, stopped)
     return replace(data, scorer=new, truth_seconds=data.truth_seconds + (time.perf_counter() - t0))

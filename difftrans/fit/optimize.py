@@ -449,6 +449,55 @@ def _box_step(a, g, z, lo, hi, free, rounds: int = 8):
     return step
 
 
+def _blocks(h: np.ndarray) -> list[np.ndarray] | None:
+    """The coordinates of each independent block of ``h`` (connected components of its non-zero
+    pattern), or None when it is one block. A model whose colour channels never meet (a table per
+    channel: ``lut``'s 384 coordinates are three blocks of 128) then solves three small systems,
+    9× less work than one large one, with the same solution (the other entries are exact zeros)."""
+    n = h.shape[0]
+    if n < 8:
+        return None
+    rows, cols = np.nonzero(h)
+    parent = np.arange(n)
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, j in zip(rows[rows < cols].tolist(), cols[rows < cols].tolist(), strict=True):
+        ri, rj = root(i), root(j)
+        if ri != rj:
+            parent[max(ri, rj)] = min(ri, rj)
+    labels = np.fromiter((root(i) for i in range(n)), int, n)
+    uniq = np.unique(labels)
+    if uniq.size == 1:
+        return None
+    return [np.flatnonzero(labels == u) for u in uniq]
+
+
+def _same_blocks(h: np.ndarray, blocks: list[np.ndarray] | None) -> bool:
+    """Whether ``h`` has no non-zero entry between two of ``blocks``."""
+    if blocks is None:
+        return True
+    label = np.empty(h.shape[0], int)
+    for k, b in enumerate(blocks):
+        label[b] = k
+    return not np.any(h[label[:, None] != label[None, :]])
+
+
+def _block_step(a, g, z, lo, hi, free, blocks) -> np.ndarray:
+    """:func:`_box_step` on each independent block of ``a`` (see :func:`_blocks`)."""
+    if blocks is None:
+        return _box_step(a, g, z, lo, hi, free)
+    step = np.zeros_like(z)
+    for b in blocks:
+        if free[b].any():
+            step[b] = _box_step(a[np.ix_(b, b)], g[b], z[b], lo[b], hi[b], free[b])
+    return step
+
+
 def lm_loop(linearise, value, z0, *, bounds=None, offset: float = 0.0, steps: int = 50,
             tol: float = 1e-6, patience: int = 2, desc: str = "fit", name: str = "lm") -> FitResult:
     """The projected Levenberg–Marquardt loop over flat coordinates.
@@ -478,6 +527,7 @@ def lm_loop(linearise, value, z0, *, bounds=None, offset: float = 0.0, steps: in
                          reason="non-finite loss or Jacobian at the start", coords=coords)
     losses, best_z = [s - offset], z.copy()
     diag0 = float(np.maximum(np.diag(h), 0.0).max()) if n else 0.0
+    blocks = _blocks(h)
     lam, nu = 1e-3, 2.0
     small = 0  # consecutive accepted steps with a relative decrease <= tol
     jacobians, rejected = 1, 0
@@ -488,7 +538,7 @@ def lm_loop(linearise, value, z0, *, bounds=None, offset: float = 0.0, steps: in
             d = np.maximum(np.diag(h), 1e-9 * max(diag0, 1e-30))
             decrement = 0.5 * float(np.sum(g[free] ** 2 / d[free]))
             try:
-                step = _box_step(h + lam * np.diag(d), g, z, lo, hi, free)
+                step = _block_step(h + lam * np.diag(d), g, z, lo, hi, free, blocks)
             except np.linalg.LinAlgError:
                 lam, nu = lam * nu, nu * 2.0
                 continue
@@ -503,6 +553,8 @@ def lm_loop(linearise, value, z0, *, bounds=None, offset: float = 0.0, steps: in
                 rel = (s - s_t) / max(s, 1e-30)
                 z = z_t
                 h, g, s = linearise(z)
+                if not _same_blocks(h, blocks):
+                    blocks = _blocks(h)
                 jacobians += 1
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0

@@ -34,7 +34,7 @@ from .fitting import (
     rescore,
 )
 from .optimize import FitResult
-from .selection import Selection, candidate_passes, select
+from .selection import Selection, candidate_passes, named_candidates, select
 
 __all__ = ["FitOutcome", "fit_scene", "write_outputs", "params_document", "report_document",
            "baseline_fit", "clear_baseline", "fit_output_names"]
@@ -55,9 +55,14 @@ class FitOutcome:
     notes: dict = field(default_factory=dict)
 
 
-def fit_scene(scene: Scene, model: str = "auto", cfg: FitConfig = FitConfig(), *,
+def fit_scene(scene: Scene, model="auto", cfg: FitConfig = FitConfig(), *,
               options: dict | None = None, quick_selection: bool = False) -> FitOutcome:
-    """Fit ``model`` (a name, or ``auto``) to ``scene`` and score it and the Lambert baseline.
+    """Fit ``model`` (a name, ``auto``, or a list of names to compare) to ``scene`` and score it
+    and the Lambert baseline.
+
+    A list of two or more names fits each at its default options on the same folds and
+    references and chooses between them by ``auto``'s rule (the outcome's ``selection`` holds
+    every one, with its paired interval); a list of one name is that name.
 
     Models are built with the prior measured from the scene's passes (the depth-map thickness
     range, :func:`~difftrans.fit.fitting.measured_prior`); with ``cfg.adaptive`` the scoring
@@ -72,7 +77,23 @@ def fit_scene(scene: Scene, model: str = "auto", cfg: FitConfig = FitConfig(), *
     prior = prior_from_scene(scene)
     sk = scene_kind(scene.kind)
     lambert_model = baseline_model(scene.kind, prior)
-    if model == "auto":
+    pool = None
+    if not isinstance(model, str):
+        names = list(model)
+        if not names or not all(isinstance(n, str) for n in names):
+            raise FieldError("model", f"a model name, 'auto', or a list of names; got {model!r}.")
+        if "auto" in names and len(names) > 1:
+            raise FieldError("model", "'auto' already compares every candidate; name models to "
+                             "compare, or auto alone.")
+        if len(names) > 1:
+            if options:
+                raise FieldError("options", "options apply to one model; with several models each "
+                                 "is fitted at its defaults (drop --option, or fit one model).")
+            pool = named_candidates(names)
+        model = names[0] if len(names) == 1 else "auto"
+    if pool is not None:
+        passes = candidate_passes(scene, pool=pool) | lambert_model.passes
+    elif model == "auto":
         if options:
             raise FieldError("options", "--model auto chooses the options itself; drop --option.")
         passes = candidate_passes(scene, quick_selection) | lambert_model.passes
@@ -84,7 +105,7 @@ def fit_scene(scene: Scene, model: str = "auto", cfg: FitConfig = FitConfig(), *
     selection = None
     if model == "auto":
         selection, data = select(data, cfg, quick=quick_selection, lambert=lambert,
-                                 fits={sk.baseline: lambert} if sk.fitted else None)
+                                 fits={sk.baseline: lambert} if sk.fitted else None, pool=pool)
         fit = selection.chosen
     else:
         fit = fit_model(make_model(model, data.prior, **(options or {})), data, cfg)
@@ -92,7 +113,10 @@ def fit_scene(scene: Scene, model: str = "auto", cfg: FitConfig = FitConfig(), *
             data = refine_references(data, [fit], lambert, cfg)
             fit = rescore(fit, data.scorer)
     lambert = rescore(lambert, data.scorer)
-    return FitOutcome(scene, data, fit, lambert, selection, cfg, time.perf_counter() - t0)
+    outcome = FitOutcome(scene, data, fit, lambert, selection, cfg, time.perf_counter() - t0)
+    if pool is not None:
+        outcome.notes["compared"] = [c.label for c in pool]
+    return outcome
 
 
 def baseline_fit(data: FitData, cfg: FitConfig) -> ModelFit:
@@ -239,7 +263,9 @@ def _report_document(outcome: FitOutcome) -> dict:
                             "margin_debiased_lab": sel.margin,
                             "rule": "the cheapest candidate whose paired-bootstrap upper bound on "
                                     "(E - E_best) is below the margin (E: debiased RMS ΔE*ab)",
-                            "frontier": sel.frontier(sc, lam)}
+                            "frontier": sel.frontier(sc, lam),
+                            **({"compared": outcome.notes["compared"]}
+                               if "compared" in outcome.notes else {})}
         for row in doc["selection"]["frontier"]:
             row["plain_look_score"] = _look(row["heldout_delta_e00"], lam.heldout_mean["delta_e00_mean"])
     return doc
@@ -391,7 +417,9 @@ def _markdown(doc: dict, images: list[str]) -> str:
                   f"(step {doc['best_step']}); lower --lr or use --optimizer lbfgs.", ""]
     if doc.get("selection"):
         sel = doc["selection"]
-        lines += [f"## Model selection: chose `{sel['chosen']}` (best: `{sel['best']}`)", "",
+        title = (f"## Comparison of {', '.join(f'`{n}`' for n in sel['compared'])}: chose "
+                 if sel.get("compared") else "## Model selection: chose ")
+        lines += [f"{title}`{sel['chosen']}` (best: `{sel['best']}`)", "",
                   f"Rule: {sel['rule']}; margin {_fmt(sel['margin_debiased_lab'], 2)}.", "",
                   "| candidate | params | forward ms | debiased ΔE*ab | E − E_best | look | within margin |",
                   "|---|---|---|---|---|---|---|"]

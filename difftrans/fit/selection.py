@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from ..errors import FieldError
 from ..render.model import Model, Prior, prior_from_scene
-from ..render.registry import Candidate, candidate_specs, make_model
+from ..render.registry import Candidate, candidate_specs, make_model, spec
 from ..scene import Scene
 from .fitting import FitConfig, FitData, ModelFit, fit_final, fit_model, refine_references, rescore
 from .scoring import interval_dict
@@ -77,7 +77,7 @@ class Selection:
 
 def select(data: FitData, cfg: FitConfig, *, quick: bool = False, fits: dict | None = None,
            labels: list[str] | None = None, lambert: ModelFit | None = None,
-           final: bool = True) -> tuple[Selection, FitData]:
+           final: bool = True, pool: list[Candidate] | None = None) -> tuple[Selection, FitData]:
     """Fit every candidate, refine the references where ``cfg.adaptive``, and pick (see the module
     docstring).
 
@@ -87,13 +87,15 @@ def select(data: FitData, cfg: FitConfig, *, quick: bool = False, fits: dict | N
         lambert: the baseline (for the adaptive references' look intervals; default: the
             ``lambert`` candidate).
         final: fit the chosen candidate on all lights (its exported parameters).
+        pool: the candidates (default: the registry's, :func:`candidates`), e.g.
+            :func:`named_candidates` for a comparison of models the user named.
 
     Returns:
         (the selection, the data with the final references).
     """
     fits = dict(fits or {})
     done = []
-    pool = candidates(data.scene, quick)
+    pool = list(pool) if pool is not None else candidates(data.scene, quick)
     if labels is not None:
         unknown = set(labels) - {c.label for c in pool}
         if unknown:
@@ -121,9 +123,24 @@ def select(data: FitData, cfg: FitConfig, *, quick: bool = False, fits: dict | N
                      margin=cfg.margin), data
 
 
-def candidate_passes(scene: Scene, quick: bool = False) -> frozenset:
+def candidate_passes(scene: Scene, quick: bool = False, pool: list[Candidate] | None = None) -> frozenset:
     """Union of the passes of every candidate (built once for the whole selection)."""
     out = frozenset()
-    for c in candidates(scene, quick):
+    for c in pool if pool is not None else candidates(scene, quick):
         out |= build(c, scene).passes
     return out
+
+
+def named_candidates(names) -> list[Candidate]:
+    """Candidates for the models ``names`` at their default options (a comparison the user asked
+    for: ``difftrans fit --model A --model B``), cheapest first by the registry's cost rank, as
+    ``auto`` orders its own; FieldError naming ``model`` for an unknown or repeated name."""
+    names = list(names)
+    if len(set(names)) != len(names):
+        raise FieldError("model", f"a model is named twice in {names}; name each once.")
+    specs = [spec(n) for n in names]
+    kinds = {m.scene_kind for m in specs}
+    if len(kinds) > 1:
+        raise FieldError("model", f"{names} mixes models for object and fog scenes; compare models "
+                         "of one kind.")
+    return [Candidate(label=m.name, model=m.name) for m in sorted(specs, key=lambda m: m.cost)]

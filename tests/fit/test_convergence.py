@@ -45,14 +45,8 @@ def test_lm_and_lbfgsb_stop_on_the_bounds_of_a_box():
     np.testing.assert_allclose(np.asarray(q.u["x"]), want, atol=1e-4)
 
 
-def test_lm_loop_solves_a_bounded_linear_least_squares_problem_as_scipy():
-    """A random 40 × 6 problem with bounds that bind: the loop's answer is scipy's lsq_linear's."""
-    rng = np.random.default_rng(0)
-    a = rng.normal(size=(40, 6))
-    b = rng.normal(size=40) + a @ np.array([2.0, -1.0, 0.5, 3.0, 0.0, -2.0])
-    lo, hi = np.full(6, -1.0), np.full(6, 1.5)
-    want = lsq_linear(a, b, bounds=(lo, hi), tol=1e-12).x
-
+def _least_squares(a, b):
+    """``lm_loop``'s kernels for ‖a z − b‖²: (JᵀJ, Jᵀr, Σ r²) and Σ r²."""
     def linearise(z):
         r = a @ z - b
         return a.T @ a, a.T @ r, float(r @ r)
@@ -61,10 +55,61 @@ def test_lm_loop_solves_a_bounded_linear_least_squares_problem_as_scipy():
         r = a @ z - b
         return float(r @ r)
 
+    return linearise, value
+
+
+def test_lm_loop_solves_a_bounded_linear_least_squares_problem_as_scipy():
+    """A random 40 × 6 problem with bounds that bind: the loop's answer is scipy's lsq_linear's."""
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(40, 6))
+    b = rng.normal(size=40) + a @ np.array([2.0, -1.0, 0.5, 3.0, 0.0, -2.0])
+    lo, hi = np.full(6, -1.0), np.full(6, 1.5)
+    want = lsq_linear(a, b, bounds=(lo, hi), tol=1e-12).x
+    linearise, value = _least_squares(a, b)
     res = lm_loop(linearise, value, jnp.zeros(6), bounds=(jnp.asarray(lo), jnp.asarray(hi)), steps=50,
                   tol=1e-10)
     np.testing.assert_allclose(np.asarray(res.u), want, atol=1e-4)
     assert res.converged and res.losses[res.best_step] == res.losses.min()
+
+
+def test_lm_loop_solves_independent_blocks_apart_with_scipys_answer(monkeypatch):
+    """Three uncoupled bounded least-squares problems in one 30-coordinate vector (a table per
+    colour channel): the Gauss-Newton matrix splits into its three blocks (found as scipy's
+    connected components), the block solves reach scipy's lsq_linear answer, and the dense
+    path (blocks switched off) takes the same iterates."""
+    from scipy.sparse.csgraph import connected_components
+
+    import difftrans.fit.optimize as opt
+
+    rng = np.random.default_rng(1)
+    n, k = 30, 3
+    a = np.zeros((120, n))
+    for c in range(k):  # each block's rows read only its own coordinates, sparsely
+        cols = np.arange(c, n, k)
+        a[40 * c:40 * (c + 1), cols] = rng.normal(size=(40, cols.size)) * (rng.random((40, cols.size)) < 0.4)
+    b = rng.normal(size=120) + a @ rng.normal(scale=2.0, size=n)
+    lo, hi = np.full(n, -1.0), np.full(n, 1.5)
+    want = lsq_linear(a, b, bounds=(lo, hi), tol=1e-12).x
+    h = a.T @ a
+    blocks = opt._blocks(h)
+    n_comp, labels = connected_components(h != 0, directed=False)
+    assert len(blocks) == n_comp == k
+    assert sorted(sorted(b.tolist()) for b in blocks) == sorted(
+        np.flatnonzero(labels == c).tolist() for c in range(n_comp))
+    assert opt._same_blocks(h, blocks) and not opt._same_blocks(h + 1e-3, blocks)
+    assert opt._blocks(np.ones((n, n))) is None
+    linearise, value = _least_squares(a, b)
+
+    def solve():
+        return lm_loop(linearise, value, jnp.zeros(n), bounds=(jnp.asarray(lo), jnp.asarray(hi)),
+                       steps=60, tol=1e-10)
+
+    res = solve()
+    np.testing.assert_allclose(np.asarray(res.u), want, atol=1e-4)
+    monkeypatch.setattr(opt, "_blocks", lambda h: None)
+    dense = solve()
+    np.testing.assert_allclose(np.asarray(res.u), np.asarray(dense.u), atol=1e-6)
+    np.testing.assert_allclose(res.losses, dense.losses, rtol=1e-9)
 
 
 def test_the_step_budget_is_a_cap_not_a_schedule():

@@ -187,3 +187,20 @@ def test_training_directions_train_every_fold_and_are_never_scored():
     assert data.train_spp == 2  # the minimum: the directions render at their own (lower) spp
     with pytest.raises(ValueError, match="train_directions"):
         FitConfig(train_directions=-1).validate()
+
+
+@pytest.mark.parametrize("adaptive", [False, True])
+def test_score_spp_below_two_default_passes_is_rendered_as_asked(adaptive):
+    """Issue 28: at 8² the default pass is 256 spp; --score-spp 64 used to become two of them
+    (512). The scoring references now hold 64 spp per light, fixed or as the adaptive cap."""
+    from difftrans.fit.fitting import scoring_pass_spp
+    from difftrans.truth.settings import default_pass_spp
+
+    sc = tiny("skin_sphere", (8, 8), n_lights=3)
+    assert default_pass_spp(sc) == 256
+    cfg = FitConfig(spp=4, score_spp=64, min_score_spp=64, folds=3, adaptive=adaptive, passes=OPTS,
+                    pass_spp=None)
+    assert scoring_pass_spp(sc, cfg) == 32
+    assert scoring_pass_spp(sc, FitConfig(score_spp=4096)) == 256  # the default cap: unchanged
+    data = prepare_data(sc, {"shadow_map"}, cfg)
+    assert np.asarray(data.scorer.spp).tolist() == [64, 64, 64]

@@ -17,13 +17,20 @@ from difftrans.passes import memory
 from difftrans.passes.memory import check_memory, estimate_memory
 from tests.test_cli_hardening import refused, scene_file, tree
 
+#: runs argv[1:] and prints its exit code and peak RSS (KiB) last: a child forked from this small
+#: launcher, not from the test worker, whose resident pages a forked child would count as its own
+#: until it execs (a 5 GB worker made a 1 GB fit read 4.8 GB)
+LAUNCHER = ("import os, subprocess, sys\n"
+            "p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
+            "_, st, ru = os.wait4(p.pid, 0)\n"
+            "print(os.waitstatus_to_exitcode(st), ru.ru_maxrss, file=sys.stderr)")
+
 
 def _peak_rss(cmd: list[str], env: dict) -> tuple[int, int, str]:
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    err = proc.stderr.read()
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, usage.ru_maxrss * 1024, err
+    r = subprocess.run([sys.executable, "-c", LAUNCHER, *cmd], env=env, capture_output=True,
+                       text=True, timeout=600)
+    code, kib = r.stderr.split()[-2:]
+    return int(code), int(kib) * 1024, r.stderr
 
 
 def test_estimate_is_at_least_the_measured_peak_of_a_fit(tmp_path):
