@@ -356,6 +356,7 @@ def test_output_folder_record_is_not_trusted_blindly(tmp_path):
     (["fit", "skin_sphere", "--supersample", "0"], ("--supersample",)),
     (["gbuffer", "skin_sphere", "--lights", "0"], ("--lights",)),
     (["gbuffer", "skin_sphere", "--uv-res", "3"], ("--uv-res",)),
+    (["fit", "skin_sphere", "--shadow-res", "8192", "--uv-res", "8192"], ("--uv-res", "4096")),
     (["study", "--material", "bogus"], ("--material", "bogus", "skin1")),
     (["study", "--score-spp", "1"], ("--score-spp",)),
     (["study", "--workers", "-2"], ("--workers",)),

@@ -189,3 +189,24 @@ def test_the_committed_generated_documents_are_recognised_as_difftrans_own():
                                    (ROOT / "experiments", "study", ["RESULTS.md", "results.csv"])):
         guard = OutputFolder(str(folder), command, shared=True)
         assert guard.check_names(names) == names
+
+
+def test_a_missing_gl_driver_is_the_environment(monkeypatch):
+    """No headless GL context: an EnvironmentProblem naming the driver (the CLI's exit 4), and
+    ``gl_available`` says why instead of raising."""
+    import moderngl
+
+    from difftrans import cli
+    from difftrans.errors import EnvironmentProblem
+    from difftrans.export import gl
+
+    def no_driver(**kw):
+        raise RuntimeError("eglInitialize failed")
+
+    monkeypatch.setattr(gl, "_CTX", None)
+    monkeypatch.setattr(moderngl, "create_context", no_driver)
+    with pytest.raises(EnvironmentProblem, match=r"^GL driver: .*eglInitialize failed.*libegl1") as err:
+        gl.gl_context()
+    assert cli._cause(err.value) == "environment"
+    ok, why = gl.gl_available()
+    assert not ok and "GL driver" in why

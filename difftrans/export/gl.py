@@ -33,7 +33,7 @@ import tempfile
 
 import numpy as np
 
-from ..errors import FieldError
+from ..errors import EnvironmentProblem, FieldError
 from ..paramsfile import LoadedParams
 from ..render.separable import blur_kernel
 from ..render.term import GLNeeds
@@ -129,12 +129,19 @@ _CTX = None
 
 
 def gl_context():
-    """The shared headless context (EGL; GL ≥ 3.3 core)."""
+    """The shared headless context (EGL; GL ≥ 3.3 core); EnvironmentProblem naming the GL
+    driver when none can be made."""
     global _CTX
     if _CTX is None:
         import moderngl
 
-        _CTX = moderngl.create_context(standalone=True, backend="egl", require=330)
+        try:
+            ctx = moderngl.create_context(standalone=True, backend="egl", require=330)
+        except Exception as exc:  # noqa: BLE001 - the driver's own error, kept in the message
+            raise EnvironmentProblem("GL driver", f"no headless OpenGL 3.3 context ({exc}); install "
+                                     "Mesa's EGL and DRI drivers (libegl1, libgl1-mesa-dri) or run "
+                                     "where a GPU driver is present.") from exc
+        _CTX = ctx
         _CTX.gc_mode = "auto"  # release GL objects with their Python handles
     return _CTX
 

@@ -262,7 +262,9 @@ def _report_document(outcome: FitOutcome) -> dict:
         doc["selection"] = {"chosen": sel.chosen_label, "best": sel.best_label,
                             "margin_debiased_lab": sel.margin,
                             "rule": "the cheapest candidate whose paired-bootstrap upper bound on "
-                                    "(E - E_best) is below the margin (E: debiased RMS ΔE*ab)",
+                                    "(E - E_best) is below the margin (E: debiased RMS ΔE*ab); "
+                                    "cheapest by the registry's cost rank (passes and parameters), "
+                                    "not by the measured forward ms shown beside it",
                             "frontier": sel.frontier(sc, lam),
                             **({"compared": outcome.notes["compared"]}
                                if "compared" in outcome.notes else {})}
