@@ -93,14 +93,20 @@ def test_results_md_conclusion_is_computed_from_the_rows(quick_run, table, tmp_p
     for _, r in table[table["experiment"] == "oracle"].iterrows():
         assert f"| {r['case']} | {r['family']} | {r['model']} | {r['cv_look']:.2f} [" in md, r["model"]
     obj = next(s for s in summary if s["kind"] == "object")
-    assert "in 0 of the 1 case" in sentence
-    # make the best object trick's interval clear 0.9 (and its ceiling allow it): the sentence changes
+    # the sentence follows the rows, not the quick run's (noisy) values: a best object trick whose
+    # interval stays below 0.9 under a ceiling that allows it is counted as not reaching it ...
+    t0 = table.copy()
+    sel0 = (t0["experiment"] == "claim") & (t0["case"] == obj["case"]) & (t0["model"] == obj["best"])
+    t0.loc[sel0, ["look", "look_lo", "look_hi"]] = [0.6, 0.5, 0.7]
+    t0.loc[t0["case"] == obj["case"], "ceiling"] = 0.99
+    assert "in 0 of the 1 case" in R.conclusion(R.claim_summary(t0))
+    # ... and one whose interval clears 0.9 (and its ceiling allow it) as reaching it
     t2 = table.copy()
     sel = (t2["experiment"] == "claim") & (t2["case"] == obj["case"]) & (t2["model"] == obj["best"])
     t2.loc[sel, ["look", "look_lo", "look_hi"]] = [0.97, 0.95, 0.99]
     t2.loc[t2["case"] == obj["case"], "ceiling"] = 0.99
     s2 = R.conclusion(R.claim_summary(t2))
-    assert s2 != sentence and "in 1 of the 1 case" in s2 and f"The claim holds for: {obj['case']}" in s2
+    assert "in 1 of the 1 case" in s2 and f"The claim holds for: {obj['case']}" in s2
     # a ceiling below 0.9 moves the case to the list apart
     t3 = table.copy()
     t3.loc[t3["case"] == obj["case"], "ceiling"] = 0.5
